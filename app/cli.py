@@ -1,0 +1,172 @@
+"""The ``vbi`` command line (CONTRACT §1).
+
+Exit status: 0 on success; 2 for a bad spec, a bad video or bad arguments (one line on stderr naming
+what is wrong, no traceback); 1 for anything else.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import TextIO
+
+from pipeline.errors import InputError
+
+
+class ProgressBar:
+    """A progress bar on stderr: redrawn in place on a terminal, a line every 10 % otherwise."""
+
+    def __init__(self, stream: TextIO = sys.stderr, width: int = 30):
+        self.stream, self.width = stream, width
+        self.tty = stream.isatty()
+        self.t0 = time.perf_counter()
+        self._last_decile = -1
+
+    def __call__(self, stage: str, fraction: float) -> None:
+        elapsed = time.perf_counter() - self.t0
+        if self.tty:
+            filled = round(fraction * self.width)
+            bar = "#" * filled + "." * (self.width - filled)
+            self.stream.write(f"\r[{bar}] {fraction * 100:5.1f}% {stage:<6s} {elapsed:6.1f} s")
+            if fraction >= 1.0:
+                self.stream.write("\n")
+        elif int(fraction * 10) > self._last_decile:
+            self._last_decile = int(fraction * 10)
+            self.stream.write(f"{stage} {fraction * 100:3.0f}% ({elapsed:.1f} s)\n")
+        self.stream.flush()
+
+
+def _cmd_analyze(args: argparse.Namespace) -> int:
+    from pipeline.spec import load_spec
+
+    from pipeline.analysis import analyze
+    from pipeline.results import write_result
+
+    spec = load_spec(args.spec)
+    result = analyze(args.video, spec, on_progress=ProgressBar())
+    paths = write_result(result, args.out)
+    summary = result.summary()
+    worst = min((p["valid_fraction"] for p in summary["points"] if p["kind"] == "bridge"), default=0.0)
+    print(
+        f"analysed {summary['video']['frames']} frames in {result.timings_s['total']:.1f} s; "
+        f"worst bridge-point valid fraction {worst:.3f}; "
+        f"wrote {', '.join(p.name for p in paths)} to {args.out}",
+        file=sys.stderr,
+    )
+    return 0
+
+
+def _synth_config(args: argparse.Namespace):
+    from pipeline import synth
+
+    overrides = {
+        k: v
+        for k, v in {
+            "width": args.width,
+            "height": args.height,
+            "fps": args.fps,
+            "duration_s": args.duration,
+            "seed": args.seed,
+        }.items()
+        if v is not None
+    }
+    return synth.scenario_config(args.scenario, **overrides)
+
+
+def _cmd_synth(args: argparse.Namespace) -> int:
+    from pipeline import synth
+
+    paths = synth.render(_synth_config(args), args.out)
+    print(f"wrote {', '.join(Path(p).name for p in paths)} to {args.out}", file=sys.stderr)
+    return 0
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from pipeline.spec import load_spec
+
+    from pipeline import synth
+    from pipeline.accuracy import displacement_accuracy, overall
+    from pipeline.analysis import analyze
+    from pipeline.results import write_result
+
+    out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="vbi-demo-"))
+    clip_dir = out / "clip"
+    print(f"rendering the '{args.scenario}' scenario into {clip_dir} ...", file=sys.stderr)
+    synth.render(_synth_config(args), clip_dir)
+    spec = load_spec(clip_dir / "spec.json")
+    result = analyze(clip_dir / "clip.mp4", spec, on_progress=ProgressBar())
+    write_result(result, out / "result")
+    truth = synth.load_truth(clip_dir / "truth.csv")
+    acc = displacement_accuracy(result, truth)
+    print(f"\nscale {result.scale_mm_per_px:.3f} mm/px; displacement against the synthetic truth:")
+    rows = [(a.id, a.rmse_mm, a.rmse_px, a.max_mm, a.valid_fraction, a.resets) for a in acc]
+    o = overall(acc)
+    rows.append(("all", o["rmse_mm"], o["rmse_px"], float("nan"), o["min_valid_fraction"], o["resets"]))
+    print(f"{'point':<6} {'RMSE mm':>8} {'RMSE px':>8} {'max mm':>8} {'valid':>6} {'resets':>6}")
+    for pid, rmm, rpx, mx, vf, rs in rows:
+        print(f"{pid:<6} {rmm:8.3f} {rpx:8.3f} {mx:8.3f} {vf:6.3f} {rs:6d}")
+    print(f"\nresults in {out / 'result'}")
+    return 0
+
+
+def _add_synth_args(p: argparse.ArgumentParser, default_scenario: str | None) -> None:
+    p.add_argument(
+        "--scenario",
+        required=default_scenario is None,
+        default=default_scenario,
+        help="static, handheld, handheld_hard, lens or vfr",
+    )
+    p.add_argument("--width", type=int, help="frame width in px")
+    p.add_argument("--height", type=int, help="frame height in px")
+    p.add_argument("--fps", type=float, help="nominal frame rate in Hz")
+    p.add_argument("--duration", type=float, help="clip length in s")
+    p.add_argument("--seed", type=int, help="random seed (the same seed renders the same clip)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="vbi", description="Bridge displacement and vehicle from a phone video."
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("analyze", help="run the pipeline on one clip and write the result files")
+    p.add_argument("video", help="the clip (MP4, MOV, ...)")
+    p.add_argument("--spec", required=True, help="job spec JSON (CONTRACT §2)")
+    p.add_argument("--out", required=True, help="output directory")
+    p.set_defaults(func=_cmd_analyze)
+
+    p = sub.add_parser("synth", help="render a synthetic inspection clip with ground truth")
+    _add_synth_args(p, None)
+    p.add_argument("--out", required=True, help="output directory")
+    p.set_defaults(func=_cmd_synth)
+
+    p = sub.add_parser("demo", help="render a synthetic clip, analyse it and print its accuracy")
+    _add_synth_args(p, "handheld")
+    p.add_argument("--out", help="output directory (default: a new temporary directory)")
+    p.set_defaults(func=_cmd_demo)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command == "demo":
+        args.width = args.width or 1280
+        args.height = args.height or 720
+        args.fps = args.fps or 30.0
+        args.duration = args.duration or 5.0
+    try:
+        return args.func(args)
+    except InputError as err:
+        print(f"vbi {args.command}: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"vbi {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,145 @@
+"""The analysis result and its files (CONTRACT §3): ``result.json``, ``displacement.csv``, ``tracks_px.csv``.
+
+Series are per decoded frame; ``t_s`` is the presentation time minus that of the first frame (s).
+Invalid samples are written as empty cells, never as a repeated last value. Displacements are world
+mm (X along the span, Y downward), relative to the point's position in the spec's ``frame``.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+RESULT_VERSION = 1
+
+
+@dataclass
+class PointTrack:
+    """The raw image track of one point: ``x_px``, ``y_px`` (T,) and ``valid`` (T,) bool."""
+
+    id: str
+    kind: Literal["bridge", "reference"]
+    label: str
+    x_px: np.ndarray
+    y_px: np.ndarray
+    valid: np.ndarray
+    resets: int = 0
+
+
+@dataclass
+class Displacement:
+    """A bridge point's displacement in world mm (T,) and its validity (T,) bool."""
+
+    dx_mm: np.ndarray
+    dy_mm: np.ndarray
+    valid: np.ndarray
+
+
+@dataclass
+class Result:
+    """Everything ``analyze`` measured on one clip."""
+
+    video: dict[str, Any]
+    t_s: np.ndarray
+    points: list[PointTrack]
+    displacement: dict[str, Displacement]
+    scale_mm_per_px: float
+    vehicle: dict[str, Any] | None = None
+    tfa: dict[str, Any] | None = None
+    timings_s: dict[str, float] = field(default_factory=dict)
+    version: int = RESULT_VERSION
+
+    def valid_fraction(self, point: PointTrack) -> float:
+        """Fraction of frames in which the point is valid: its displacement for a bridge point, its
+        use in the reference fit for a reference point."""
+        v = self.displacement[point.id].valid if point.kind == "bridge" else point.valid
+        return float(np.mean(v)) if len(v) else 0.0
+
+    def summary(self) -> dict[str, Any]:
+        """The ``result.json`` document."""
+        return {
+            "version": self.version,
+            "video": self.video,
+            "points": [
+                {
+                    "id": p.id,
+                    "kind": p.kind,
+                    "label": p.label,
+                    "valid_fraction": round(self.valid_fraction(p), 6),
+                    "resets": int(p.resets),
+                }
+                for p in self.points
+            ],
+            "scale_mm_per_px": _finite_or_none(self.scale_mm_per_px),
+            "vehicle": self.vehicle,
+            "tfa": self.tfa,
+            "timings_s": {k: round(float(v), 4) for k, v in self.timings_s.items()},
+        }
+
+
+def _finite_or_none(x: float) -> float | None:
+    return float(x) if math.isfinite(x) else None
+
+
+def _column(values: np.ndarray, valid: np.ndarray | None, decimals: int) -> np.ndarray:
+    """Formatted cells of one column; invalid or non-finite samples become empty cells."""
+    values = np.asarray(values, dtype=np.float64)
+    cells = np.char.mod(f"%.{decimals}f", values)
+    ok = np.isfinite(values) if valid is None else (np.asarray(valid, bool) & np.isfinite(values))
+    return np.where(ok, cells, "")
+
+
+def _write_table(path: Path, header: list[str], columns: list[np.ndarray]) -> None:
+    rows = np.stack(columns, axis=1) if columns else np.empty((0, 0))
+    with path.open("w", newline="") as fh:
+        w = csv.writer(fh, lineterminator="\n")
+        w.writerow(header)
+        w.writerows(rows.tolist())
+
+
+def write_displacement_csv(result: Result, path: Path) -> None:
+    """``t_s``, then ``<id>_dx_mm``, ``<id>_dy_mm``, ``<id>_valid`` per bridge point."""
+    header, cols = ["t_s"], [_column(result.t_s, None, 6)]
+    for p in result.points:
+        if p.kind != "bridge":
+            continue
+        d = result.displacement[p.id]
+        header += [f"{p.id}_dx_mm", f"{p.id}_dy_mm", f"{p.id}_valid"]
+        cols += [_column(d.dx_mm, d.valid, 4), _column(d.dy_mm, d.valid, 4), d.valid.astype(int).astype(str)]
+    _write_table(path, header, cols)
+
+
+def write_tracks_csv(result: Result, path: Path) -> None:
+    """``t_s``, then ``<id>_x_px``, ``<id>_y_px``, ``<id>_valid`` for every point."""
+    header, cols = ["t_s"], [_column(result.t_s, None, 6)]
+    for p in result.points:
+        header += [f"{p.id}_x_px", f"{p.id}_y_px", f"{p.id}_valid"]
+        cols += [_column(p.x_px, p.valid, 4), _column(p.y_px, p.valid, 4), p.valid.astype(int).astype(str)]
+    _write_table(path, header, cols)
+
+
+def write_result(result: Result, out_dir: str | Path) -> list[Path]:
+    """Write ``result.json``, ``displacement.csv`` and ``tracks_px.csv`` into ``out_dir`` (created)."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = [out / "result.json", out / "displacement.csv", out / "tracks_px.csv"]
+    paths[0].write_text(json.dumps(result.summary(), indent=2) + "\n")
+    write_displacement_csv(result, paths[1])
+    write_tracks_csv(result, paths[2])
+    return paths
+
+
+def read_csv(path: str | Path) -> dict[str, np.ndarray]:
+    """A result or truth CSV as float columns; empty cells become NaN."""
+    with Path(path).open(newline="") as fh:
+        rows = list(csv.reader(fh))
+    header, body = rows[0], rows[1:]
+    data = np.array([[float(c) if c != "" else np.nan for c in r] for r in body], dtype=np.float64)
+    data = data.reshape(len(body), len(header))
+    return {h: data[:, i] for i, h in enumerate(header)}
