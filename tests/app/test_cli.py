@@ -1,0 +1,172 @@
+"""``vbi`` end to end: analysis of every scenario, and every bad input answered with exit 2 and one line."""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from pipeline.accuracy import displacement_accuracy, overall
+from pipeline.results import read_csv
+from pipeline.synth import load_truth
+
+VBI = shutil.which("vbi") or ""
+
+
+def vbi(*args: str) -> subprocess.CompletedProcess:
+    cmd = [VBI] if VBI else [sys.executable, "-m", "app.cli"]
+    return subprocess.run([*cmd, *map(str, args)], capture_output=True, text=True, timeout=600)
+
+
+def _spec(clip_dir: Path) -> dict:
+    return json.loads((clip_dir / "spec.json").read_text())
+
+
+def _write_spec(tmp_path: Path, spec: dict | str) -> Path:
+    p = tmp_path / "spec.json"
+    p.write_text(spec if isinstance(spec, str) else json.dumps(spec))
+    return p
+
+
+def _one_line_error(proc: subprocess.CompletedProcess, *needles: str) -> None:
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1, proc.stderr
+    assert "Traceback" not in proc.stderr
+    for n in needles:
+        assert n in lines[0], lines[0]
+
+
+# Loose bounds at this small size (640×360, 30 fps, 2 s): the benchmark measures the real targets at 1080p60.
+SCENARIO_MAX_RMSE_PX = {"static": 0.15, "handheld": 0.3, "handheld_hard": 0.6, "lens": 0.3, "vfr": 0.3}
+
+
+@pytest.mark.parametrize("scenario", list(SCENARIO_MAX_RMSE_PX))
+def test_analyze_every_scenario(clip_factory, tmp_path, scenario):
+    d = clip_factory(scenario)
+    out = tmp_path / "out"
+    proc = vbi("analyze", d / "clip.mp4", "--spec", d / "spec.json", "--out", out)
+    assert proc.returncode == 0, proc.stderr
+    assert "track" in proc.stderr  # the progress bar
+    summary = json.loads((out / "result.json").read_text())
+    spec = _spec(d)
+    assert [p["id"] for p in summary["points"]] == [p["id"] for p in spec["bridge_points"]] + [
+        p["id"] for p in spec["reference_points"]
+    ]
+    disp = read_csv(out / "displacement.csv")
+    truth = load_truth(d / "truth.csv")
+    assert len(disp["t_s"]) == summary["video"]["frames"] == len(truth["t_s"])
+    assert max(abs(a - b) for a, b in zip(disp["t_s"], truth["t_s"], strict=True)) < 1e-5
+
+    # accuracy straight from the files, against the truth
+    worst = 0.0
+    for p in spec["bridge_points"]:
+        pid = p["id"]
+        ok = disp[f"{pid}_valid"] == 1
+        assert ok.mean() >= 0.98, (pid, ok.mean())
+        err = (disp[f"{pid}_dx_mm"] - truth[f"{pid}_dx_mm"]) ** 2 + (disp[f"{pid}_dy_mm"] - truth[f"{pid}_dy_mm"]) ** 2
+        worst = max(worst, math.sqrt(err[ok].mean()) / summary["scale_mm_per_px"])
+    assert worst <= SCENARIO_MAX_RMSE_PX[scenario], worst
+
+
+def test_klt_baseline_is_worse_on_hard_handheld(clip_factory):
+    """Seed 000 Fig. 9: the conventional KLT loses poor feature points when the camera jumps."""
+    from pipeline.analysis import analyze
+
+    d = clip_factory("handheld_hard")
+    spec = _spec(d)
+    truth = load_truth(d / "truth.csv")
+    pfp = overall(displacement_accuracy(analyze(d / "clip.mp4", spec), truth))
+    spec["tracking"] = {"method": "klt"}
+    klt = overall(displacement_accuracy(analyze(d / "clip.mp4", spec), truth))
+    assert klt["rmse_px"] > 3 * pfp["rmse_px"] or klt["min_valid_fraction"] < 0.9
+
+
+def test_synth_cli_writes_the_three_files(tmp_path):
+    proc = vbi("synth", "--scenario", "static", "--out", tmp_path, "--width", "320", "--height", "180",
+               "--duration", "0.5", "--fps", "20")
+    assert proc.returncode == 0, proc.stderr
+    assert {p.name for p in tmp_path.iterdir()} >= {"clip.mp4", "spec.json", "truth.csv"}
+
+
+def test_synth_unknown_scenario_is_exit_2(tmp_path):
+    _one_line_error(vbi("synth", "--scenario", "nope", "--out", tmp_path), "nope")
+
+
+def test_demo_prints_accuracy(tmp_path):
+    proc = vbi("demo", "--out", tmp_path, "--width", "480", "--height", "270", "--duration", "1.5")
+    assert proc.returncode == 0, proc.stderr
+    assert "RMSE mm" in proc.stdout and "all" in proc.stdout
+
+
+# --- bad input: exit 2, one line naming what is wrong ---------------------------------------------
+
+
+def test_text_file_named_mp4(static_clip, tmp_path):
+    bad = tmp_path / "notes.mp4"
+    bad.write_text("this is not a video\n" * 50)
+    _one_line_error(vbi("analyze", bad, "--spec", static_clip / "spec.json", "--out", tmp_path / "o"), "notes.mp4")
+
+
+def test_empty_file(static_clip, tmp_path):
+    bad = tmp_path / "empty.mp4"
+    bad.write_bytes(b"")
+    _one_line_error(vbi("analyze", bad, "--spec", static_clip / "spec.json", "--out", tmp_path / "o"), "empty.mp4")
+
+
+def test_truncated_clip(static_clip, tmp_path):
+    data = (static_clip / "clip.mp4").read_bytes()
+    bad = tmp_path / "cut.mp4"
+    bad.write_bytes(data[: len(data) // 2])
+    _one_line_error(vbi("analyze", bad, "--spec", static_clip / "spec.json", "--out", tmp_path / "o"), "cut.mp4")
+    assert not (tmp_path / "o" / "result.json").exists()
+
+
+def test_missing_spec_file(static_clip, tmp_path):
+    _one_line_error(vbi("analyze", static_clip / "clip.mp4", "--spec", tmp_path / "nope.json", "--out", tmp_path),
+                    "nope.json")
+
+
+def _bad_spec(static_clip, tmp_path, mutate, *needles):
+    spec = _spec(static_clip)
+    mutate(spec)
+    p = _write_spec(tmp_path, spec)
+    _one_line_error(vbi("analyze", static_clip / "clip.mp4", "--spec", p, "--out", tmp_path / "o"), *needles)
+
+
+def test_unknown_field(static_clip, tmp_path):
+    _bad_spec(static_clip, tmp_path, lambda s: s.update(surprise=1), "surprise")
+
+
+def test_point_outside_the_frame(static_clip, tmp_path):
+    def mutate(s):
+        s["bridge_points"][2]["pixel"] = [5000.0, 100.0]
+
+    _bad_spec(static_clip, tmp_path, mutate, "bridge_points[2].pixel", "outside", "640×360")
+
+
+def test_one_reference_point(static_clip, tmp_path):
+    _bad_spec(static_clip, tmp_path, lambda s: s.update(reference_points=s["reference_points"][:1]),
+              "reference_points")
+
+
+def test_duplicate_ids(static_clip, tmp_path):
+    def mutate(s):
+        s["reference_points"][1]["id"] = s["bridge_points"][0]["id"]
+
+    _bad_spec(static_clip, tmp_path, mutate, "reference_points[1].id", "duplicate")
+
+
+def test_nan_coordinates(static_clip, tmp_path):
+    text = json.dumps(_spec(static_clip))
+    spec = json.loads(text)
+    spec["bridge_points"][0]["pixel"][0] = float("nan")
+    p = _write_spec(tmp_path, json.dumps(spec))  # json writes NaN, as a careless client would
+    assert "NaN" in p.read_text()
+    _one_line_error(vbi("analyze", static_clip / "clip.mp4", "--spec", p, "--out", tmp_path / "o"),
+                    "bridge_points[0].pixel")
