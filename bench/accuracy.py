@@ -25,6 +25,7 @@ VARIANTS = {
     "pfp-seed": {"method": "pfp", "predict": "velocity", "refine": "none"},
     "pfp-noanchor": {"method": "pfp", "refine": "none"},
     "klt": {"method": "klt"},
+    "klt-21": {"method": "klt", "window_px": 21},
 }
 
 

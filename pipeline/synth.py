@@ -2,7 +2,7 @@
 
 The scene is planar: the bridge plane Z = 0 in world millimetres, X along the span (0 = left support,
 L = right support), **Y downward** (so a deflection is positive); the camera looks at it from
-``distance_mm`` along +Z. In it: the deck (a band ``DECK_DEPTH_MM`` deep under the road line Y = 0, which
+``distance_mm`` along +Z. In it: the deck (a band ``deck_depth_px`` deep under the road line Y = 0, which
 deflects with the simulated w(X, t)), seven bridge markers p1..p7 at X = L/8 … 7L/8 on the deck face,
 two abutments with four fixed reference markers s1..s4, and a vehicle (body and two wheels, ``rear`` and
 ``front``) driving on the road line. Behind it, a far textured plane at Z = ``FAR_PLANE_MM`` (its own
@@ -51,10 +51,6 @@ BRIDGE_IDS = tuple(f"p{i}" for i in range(1, 8))
 REFERENCE_IDS = ("s1", "s2", "s3", "s4")
 WHEEL_IDS = ("rear", "front")
 
-DECK_DEPTH_MM = 150.0
-"""Depth of the deck's side face below the road line, mm."""
-MARKER_Y_MM = 75.0
-"""World Y of the bridge markers on the deck face (undeflected), mm."""
 WHEEL_RADIUS_MM = 65.0
 FRAME_MARGIN_MM = 500.0
 """The base view frames X from −margin to L + margin."""
@@ -127,6 +123,9 @@ class SynthConfig:
     yaw_deg, pitch_deg, roll_deg : base orientation of the camera (obliquity), degrees.
     noise_sigma : sensor noise std, DN (8-bit).
     marker_diameter_px : rendered diameter of the markers at the base view's scale, px.
+    deck_depth_px : depth of the deck's side face at the base view's scale, px (≈ 40 mm at 1080p): a thin
+        girder like seed 000's 12 mm plate, one marker high, so that a tracker's window larger than the
+        PFP's 5×5 (or a coarse pyramid level) reaches past the deck into the background.
     crf, preset, x264_params : libx264 quality, speed and extra options (the default turns off
         macroblock-tree and adaptive quantisation so that fine detail keeps its quality everywhere).
     """
@@ -149,6 +148,7 @@ class SynthConfig:
     roll_deg: float = 0.8
     noise_sigma: float = 2.0
     marker_diameter_px: float = 3.0
+    deck_depth_px: float = 17.0
     crf: int = 17
     preset: str = "superfast"
     x264_params: str = "mbtree=0:aq-mode=0"
@@ -372,6 +372,8 @@ class Scene:
         self.motion = _Motion(c.motion, c.duration_s, rng_motion)
         self._setup_poses()
         self._setup_lens(with_maps=textures)
+        self.deck_depth_mm = c.deck_depth_px * self.mm_per_px()
+        self.marker_y_mm = 0.5 * self.deck_depth_mm  # the markers sit mid-depth on the deck face
         self._setup_truth()
         if textures:
             self._setup_background(rng_bg)
@@ -463,7 +465,7 @@ class Scene:
     def mm_per_px(self) -> float:
         """World mm per image px on the deck at midspan in the base view."""
         H = self.K @ np.c_[self.R0[:, :2], -self.R0 @ self.C0]
-        p = _apply_h(H, np.array([[0.5 * self.L - 50, MARKER_Y_MM], [0.5 * self.L + 50, MARKER_Y_MM]]))
+        p = _apply_h(H, np.array([[0.5 * self.L - 50, 0.0], [0.5 * self.L + 50, 0.0]]))
         return 100.0 / float(np.linalg.norm(p[1] - p[0]))
 
     # --- truth ----------------------------------------------------------------------------------------
@@ -473,7 +475,7 @@ class Scene:
         self.marker_x = np.arange(1, 8) * L / 8.0
         self.ref_world = reference_world_mm(L)
         w = cr.deflection_mm(self.marker_x, t)  # (T, 7)
-        bridge_world = np.stack([np.broadcast_to(self.marker_x, w.shape), MARKER_Y_MM + w], axis=-1)
+        bridge_world = np.stack([np.broadcast_to(self.marker_x, w.shape), self.marker_y_mm + w], axis=-1)
         ref_world = np.broadcast_to(self.ref_world, (len(t), 4, 2))
         self.point_world = np.concatenate([bridge_world, ref_world], axis=1)  # (T, 11, 2)
         ideal = _apply_h(self.H_plane, self.point_world)
@@ -592,15 +594,16 @@ class Scene:
         """The deck face's texture in world mm (faint), sampled at 1.5× the image scale."""
         self.deck_ppm = 1.5 / self.mm_per_px()  # texture px per mm
         self.deck_pad_mm = 30.0
-        h = math.ceil((DECK_DEPTH_MM + 2 * self.deck_pad_mm) * self.deck_ppm) + 1
+        h = math.ceil((self.deck_depth_mm + 2 * self.deck_pad_mm) * self.deck_ppm) + 1
         w = math.ceil((self.L + 2 * self.deck_pad_mm) * self.deck_ppm) + 1
         base = np.empty((h, w, 3), np.float32)
         base[:] = _DECK_BGR
         base += _smooth_noise(rng, (h, w), 6.0 * self.deck_ppm)[..., None] * 2.5
         base += _smooth_noise(rng, (h, w), 1.0)[..., None] * 1.2
         yy = (np.arange(h) / self.deck_ppm - self.deck_pad_mm)[:, None]
-        base[((yy >= 0) & (yy < 10)).ravel()] -= 60.0  # the road's edge
-        base[((yy > DECK_DEPTH_MM - 10) & (yy <= DECK_DEPTH_MM)).ravel()] -= 30.0  # shadow under the face
+        band = 0.15 * self.deck_depth_mm
+        base[((yy >= 0) & (yy < band)).ravel()] -= 60.0  # the road's edge
+        base[((yy > self.deck_depth_mm - band) & (yy <= self.deck_depth_mm)).ravel()] -= 30.0  # shadow
         self.deck_tex = np.clip(base, 0, 255).astype(np.uint8)
         self.deck_xg = np.linspace(0.0, self.L, 257)
         self.deck_w = self.crossing.deflection_mm(self.deck_xg, self.times_s).astype(np.float32)  # (T, 257)
@@ -644,7 +647,14 @@ class Scene:
         L, a = self.L, ABUTMENT_WALL_MM
         deep = 4000.0
         left = np.array(
-            [[-1500.0, 0], [0, 0], [0, deep], [-a, deep], [-a, DECK_DEPTH_MM], [-1500, DECK_DEPTH_MM]]
+            [
+                [-1500.0, 0],
+                [0, 0],
+                [0, deep],
+                [-a, deep],
+                [-a, self.deck_depth_mm],
+                [-1500, self.deck_depth_mm],
+            ]
         )
         right = left * [-1, 1] + [L, 0]
         polys = [_apply_h(Hc, p) for p in (left, right)]
@@ -662,7 +672,9 @@ class Scene:
         """The deck band, deflected: each canvas pixel samples the texture at (X, Y − w(X))."""
         L = self.L
         wmax = float(np.abs(self.deck_w[k]).max()) + 2.0
-        corners = np.array([[0, -wmax], [L, -wmax], [L, DECK_DEPTH_MM + wmax], [0, DECK_DEPTH_MM + wmax]])
+        corners = np.array(
+            [[0, -wmax], [L, -wmax], [L, self.deck_depth_mm + wmax], [0, self.deck_depth_mm + wmax]]
+        )
         c = _apply_h(Hc, corners)
         x0, y0 = np.floor(c.min(axis=0)).astype(int) - 1
         x1, y1 = np.ceil(c.max(axis=0)).astype(int) + 2
@@ -678,7 +690,7 @@ class Scene:
         Y = (Hi[1, 0] * u + Hi[1, 1] * v + Hi[1, 2]) / den
         Yd = Y - np.interp(X, self.deck_xg, self.deck_w[k]).astype(np.float32)
         ppm = 1.0 / self.mm_per_px()
-        alpha = np.clip(np.minimum(Yd, DECK_DEPTH_MM - Yd) * ppm + 0.5, 0, 1)
+        alpha = np.clip(np.minimum(Yd, self.deck_depth_mm - Yd) * ppm + 0.5, 0, 1)
         alpha *= np.clip(np.minimum(X, L - X) * ppm + 0.5, 0, 1)
         if not alpha.any():
             return

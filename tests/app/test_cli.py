@@ -69,27 +69,44 @@ def test_analyze_every_scenario(clip_factory, tmp_path, scenario):
         pid = p["id"]
         ok = disp[f"{pid}_valid"] == 1
         assert ok.mean() >= 0.98, (pid, ok.mean())
-        err = (disp[f"{pid}_dx_mm"] - truth[f"{pid}_dx_mm"]) ** 2 + (disp[f"{pid}_dy_mm"] - truth[f"{pid}_dy_mm"]) ** 2
+        err = (disp[f"{pid}_dx_mm"] - truth[f"{pid}_dx_mm"]) ** 2 + (
+            disp[f"{pid}_dy_mm"] - truth[f"{pid}_dy_mm"]
+        ) ** 2
         worst = max(worst, math.sqrt(err[ok].mean()) / summary["scale_mm_per_px"])
     assert worst <= SCENARIO_MAX_RMSE_PX[scenario], worst
 
 
-def test_klt_baseline_is_worse_on_hard_handheld(clip_factory):
-    """Seed 000 Fig. 9: the conventional KLT loses poor feature points when the camera jumps."""
+def test_conventional_klt_loses_poor_feature_points(clip_factory):
+    """Seed 000 Fig. 9: conventional pyramidal KLT (OpenCV's 21×21 window, 3 levels) on a thin deck with
+    one-marker features follows the background around the marker instead of the marker."""
     from pipeline.analysis import analyze
 
-    d = clip_factory("handheld_hard")
+    d = clip_factory("handheld")
     spec = _spec(d)
     truth = load_truth(d / "truth.csv")
     pfp = overall(displacement_accuracy(analyze(d / "clip.mp4", spec), truth))
-    spec["tracking"] = {"method": "klt"}
+    spec["tracking"] = {"method": "klt", "window_px": 21}
     klt = overall(displacement_accuracy(analyze(d / "clip.mp4", spec), truth))
-    assert klt["rmse_px"] > 3 * pfp["rmse_px"] or klt["min_valid_fraction"] < 0.9
+    assert pfp["rmse_px"] < 0.3
+    assert klt["rmse_px"] > 5 * pfp["rmse_px"]
 
 
 def test_synth_cli_writes_the_three_files(tmp_path):
-    proc = vbi("synth", "--scenario", "static", "--out", tmp_path, "--width", "320", "--height", "180",
-               "--duration", "0.5", "--fps", "20")
+    proc = vbi(
+        "synth",
+        "--scenario",
+        "static",
+        "--out",
+        tmp_path,
+        "--width",
+        "320",
+        "--height",
+        "180",
+        "--duration",
+        "0.5",
+        "--fps",
+        "20",
+    )
     assert proc.returncode == 0, proc.stderr
     assert {p.name for p in tmp_path.iterdir()} >= {"clip.mp4", "spec.json", "truth.csv"}
 
@@ -110,26 +127,34 @@ def test_demo_prints_accuracy(tmp_path):
 def test_text_file_named_mp4(static_clip, tmp_path):
     bad = tmp_path / "notes.mp4"
     bad.write_text("this is not a video\n" * 50)
-    _one_line_error(vbi("analyze", bad, "--spec", static_clip / "spec.json", "--out", tmp_path / "o"), "notes.mp4")
+    _one_line_error(
+        vbi("analyze", bad, "--spec", static_clip / "spec.json", "--out", tmp_path / "o"), "notes.mp4"
+    )
 
 
 def test_empty_file(static_clip, tmp_path):
     bad = tmp_path / "empty.mp4"
     bad.write_bytes(b"")
-    _one_line_error(vbi("analyze", bad, "--spec", static_clip / "spec.json", "--out", tmp_path / "o"), "empty.mp4")
+    _one_line_error(
+        vbi("analyze", bad, "--spec", static_clip / "spec.json", "--out", tmp_path / "o"), "empty.mp4"
+    )
 
 
 def test_truncated_clip(static_clip, tmp_path):
     data = (static_clip / "clip.mp4").read_bytes()
     bad = tmp_path / "cut.mp4"
     bad.write_bytes(data[: len(data) // 2])
-    _one_line_error(vbi("analyze", bad, "--spec", static_clip / "spec.json", "--out", tmp_path / "o"), "cut.mp4")
+    _one_line_error(
+        vbi("analyze", bad, "--spec", static_clip / "spec.json", "--out", tmp_path / "o"), "cut.mp4"
+    )
     assert not (tmp_path / "o" / "result.json").exists()
 
 
 def test_missing_spec_file(static_clip, tmp_path):
-    _one_line_error(vbi("analyze", static_clip / "clip.mp4", "--spec", tmp_path / "nope.json", "--out", tmp_path),
-                    "nope.json")
+    _one_line_error(
+        vbi("analyze", static_clip / "clip.mp4", "--spec", tmp_path / "nope.json", "--out", tmp_path),
+        "nope.json",
+    )
 
 
 def _bad_spec(static_clip, tmp_path, mutate, *needles):
@@ -151,8 +176,12 @@ def test_point_outside_the_frame(static_clip, tmp_path):
 
 
 def test_one_reference_point(static_clip, tmp_path):
-    _bad_spec(static_clip, tmp_path, lambda s: s.update(reference_points=s["reference_points"][:1]),
-              "reference_points")
+    _bad_spec(
+        static_clip,
+        tmp_path,
+        lambda s: s.update(reference_points=s["reference_points"][:1]),
+        "reference_points",
+    )
 
 
 def test_duplicate_ids(static_clip, tmp_path):
@@ -168,5 +197,7 @@ def test_nan_coordinates(static_clip, tmp_path):
     spec["bridge_points"][0]["pixel"][0] = float("nan")
     p = _write_spec(tmp_path, json.dumps(spec))  # json writes NaN, as a careless client would
     assert "NaN" in p.read_text()
-    _one_line_error(vbi("analyze", static_clip / "clip.mp4", "--spec", p, "--out", tmp_path / "o"),
-                    "bridge_points[0].pixel")
+    _one_line_error(
+        vbi("analyze", static_clip / "clip.mp4", "--spec", p, "--out", tmp_path / "o"),
+        "bridge_points[0].pixel",
+    )

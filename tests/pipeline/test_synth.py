@@ -13,7 +13,6 @@ import pytest
 from pipeline.errors import InputError
 from pipeline.synth import (
     BRIDGE_IDS,
-    MARKER_Y_MM,
     REFERENCE_IDS,
     SCENARIOS,
     WHEEL_IDS,
@@ -184,7 +183,9 @@ def test_lens_spec_camera_reproduces_the_truth(rendered: dict[str, Path]):
     x_true = np.arange(1, 8) * 3000.0 / 8
     w0 = world_of_bridge(0, True)
     np.testing.assert_allclose(w0[:, 0], x_true, atol=1e-3)
-    assert np.all(np.abs(w0[:, 1] - MARKER_Y_MM) < 1.0)  # at rest but for the ambient vibration
+    assert np.all(
+        np.abs(w0[:, 1] - Scene(scenario_config("lens", **SMALL), textures=False).marker_y_mm) < 1.0
+    )  # at rest but for the ambient vibration
     for k in range(0, len(truth["t_s"]), 5):
         wk = world_of_bridge(k, True)
         np.testing.assert_allclose(wk[:, 0], x_true, atol=1e-3)
