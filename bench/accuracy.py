@@ -2,7 +2,8 @@
 
 For each scenario: render a clip (default 1920×1080, 60 fps, 6 s), analyse it with ``pfp`` (the
 product's tracker), the seed's own variant (constant-velocity prediction, no anchored refinement) and
-the ``klt`` baseline, all in this one run, and print displacement RMSE (mm and px), the worst point's
+the ``klt`` baseline (conventional: OpenCV's 21×21 window, 3 levels) and the same KLT with the PFP's
+5×5 window, all in this one run, and print displacement RMSE (mm and px), the worst point's
 max error, the valid fraction and resets against the synthetic truth.
 
     python bench/accuracy.py [--width 1920 --height 1080 --fps 60 --duration 6] [--scenarios ...]
@@ -25,7 +26,7 @@ VARIANTS = {
     "pfp-seed": {"method": "pfp", "predict": "velocity", "refine": "none"},
     "pfp-noanchor": {"method": "pfp", "refine": "none"},
     "klt": {"method": "klt"},
-    "klt-21": {"method": "klt", "window_px": 21},
+    "klt-5": {"method": "klt", "window_px": 5},
 }
 
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -95,12 +96,27 @@ def _column(values: np.ndarray, valid: np.ndarray | None, decimals: int) -> np.n
     return np.where(ok, cells, "")
 
 
+def _replace_atomically(path: Path, write) -> None:
+    """Write through ``write(fh)`` into a temporary file beside ``path``, then rename it over ``path``:
+    a reader (or a crash) never sees a half-written file, and an old file survives a failed write."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        with tmp.open("w", newline="") as fh:
+            write(fh)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
 def _write_table(path: Path, header: list[str], columns: list[np.ndarray]) -> None:
     rows = np.stack(columns, axis=1) if columns else np.empty((0, 0))
-    with path.open("w", newline="") as fh:
+
+    def write(fh) -> None:
         w = csv.writer(fh, lineterminator="\n")
         w.writerow(header)
         w.writerows(rows.tolist())
+
+    _replace_atomically(path, write)
 
 
 def write_displacement_csv(result: Result, path: Path) -> None:
@@ -129,7 +145,8 @@ def write_result(result: Result, out_dir: str | Path) -> list[Path]:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths = [out / "result.json", out / "displacement.csv", out / "tracks_px.csv"]
-    paths[0].write_text(json.dumps(result.summary(), indent=2) + "\n")
+    summary = json.dumps(result.summary(), indent=2) + "\n"
+    _replace_atomically(paths[0], lambda fh: fh.write(summary))
     write_displacement_csv(result, paths[1])
     write_tracks_csv(result, paths[2])
     return paths

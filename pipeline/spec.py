@@ -196,6 +196,10 @@ Camera = Annotated[PinholeCamera | FisheyeCamera, Field(discriminator="model")]
 # Tracking
 
 
+KLT_WINDOW_PX = 21
+"""The conventional KLT's window when the spec names none: OpenCV's default."""
+
+
 class Tracking(_Model):
     """How points are followed from frame to frame."""
 
@@ -205,7 +209,9 @@ class Tracking(_Model):
         "conventional pyramidal KLT with no failure checks (the baseline of seed 000 Fig. 9). Default 'pfp'.",
     )
     window_px: Annotated[Int, Field(ge=3, le=31), AfterValidator(_odd)] = Field(
-        5, description="Full side of the square window, px, odd, 3 to 31 (5 = 5×5). Default 5."
+        5,
+        description="Full side of the square window, px, odd, 3 to 31 (5 = 5×5). Default 5 for 'pfp' (the "
+        "seed's PFP window) and 21 for 'klt' (OpenCV's default: the conventional tracker).",
     )
     min_error_score: Annotated[Float, Field(ge=0, le=1)] = Field(
         0.98,
@@ -224,6 +230,13 @@ class Tracking(_Model):
         description="'anchor': refine each position against the point's template from frame `frame`, so "
         "that it does not drift; 'none': frame-to-frame only. Default 'anchor'.",
     )
+
+    @model_validator(mode="before")
+    @classmethod
+    def _window_default_of_the_method(cls, data: Any) -> Any:
+        if isinstance(data, Mapping) and "window_px" not in data and data.get("method") == "klt":
+            return {**data, "window_px": KLT_WINDOW_PX}
+        return data
 
 
 # ----------------------------------------------------------------------------------------------

@@ -85,7 +85,7 @@ def test_conventional_klt_loses_poor_feature_points(clip_factory):
     spec = _spec(d)
     truth = load_truth(d / "truth.csv")
     pfp = overall(displacement_accuracy(analyze(d / "clip.mp4", spec), truth))
-    spec["tracking"] = {"method": "klt", "window_px": 21}
+    spec["tracking"] = {"method": "klt"}  # conventional: OpenCV's 21×21 window
     klt = overall(displacement_accuracy(analyze(d / "clip.mp4", spec), truth))
     assert pfp["rmse_px"] < 0.3
     assert klt["rmse_px"] > 5 * pfp["rmse_px"]

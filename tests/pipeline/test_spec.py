@@ -542,3 +542,18 @@ def test_json_schema_is_available() -> None:
     schema = Spec.model_json_schema()
     assert set(schema["required"]) == {"bridge_points", "reference_points"}
     assert schema["additionalProperties"] is False
+
+
+def test_klt_defaults_to_the_conventional_window():
+    from pipeline.spec import KLT_WINDOW_PX
+
+    base = {
+        "bridge_points": [{"id": "p1", "pixel": [10, 10]}],
+        "reference_points": [
+            {"id": "s1", "pixel": [0, 0], "world_mm": [0, 0]},
+            {"id": "s2", "pixel": [20, 0], "world_mm": [100, 0]},
+        ],
+    }
+    assert parse_spec(base).tracking.window_px == 5
+    assert parse_spec({**base, "tracking": {"method": "klt"}}).tracking.window_px == KLT_WINDOW_PX == 21
+    assert parse_spec({**base, "tracking": {"method": "klt", "window_px": 7}}).tracking.window_px == 7
