@@ -40,10 +40,9 @@ class ProgressBar:
 
 
 def _cmd_analyze(args: argparse.Namespace) -> int:
-    from pipeline.spec import load_spec
-
     from pipeline.analysis import analyze
     from pipeline.results import write_result
+    from pipeline.spec import load_spec
 
     spec = load_spec(args.spec)
     result = analyze(args.video, spec, on_progress=ProgressBar())
@@ -85,12 +84,11 @@ def _cmd_synth(args: argparse.Namespace) -> int:
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
-    from pipeline.spec import load_spec
-
     from pipeline import synth
     from pipeline.accuracy import displacement_accuracy, overall
     from pipeline.analysis import analyze
     from pipeline.results import write_result
+    from pipeline.spec import load_spec
 
     out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="vbi-demo-"))
     clip_dir = out / "clip"
