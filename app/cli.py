@@ -110,6 +110,83 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _settings():
+    from pydantic import ValidationError
+
+    from app.settings import get_settings
+
+    try:
+        return get_settings()
+    except ValidationError as err:
+        first = err.errors()[0]
+        field = ".".join(str(x) for x in first.get("loc", ())) or "settings"
+        raise InputError(f"VBI_{field.upper()}: {first.get('msg')}") from None
+
+
+def _cmd_serve(args: argparse.Namespace) -> int:
+    from app.serve import serve
+
+    return serve(_settings(), args.host, args.port)
+
+
+def _cmd_api(args: argparse.Namespace) -> int:
+    import uvicorn
+
+    s = _settings()
+    if not s.broker_url:
+        raise InputError(
+            "VBI_BROKER_URL: required for `vbi api` (the embedded broker comes with `vbi serve`)"
+        )
+    uvicorn.run(
+        "app.main:create_app", factory=True, host=args.host or s.api_host, port=args.port or s.api_port
+    )
+    return 0
+
+
+def _cmd_worker(args: argparse.Namespace) -> int:
+    s = _settings()
+    if not s.broker_url:
+        raise InputError(
+            "VBI_BROKER_URL: required for `vbi worker` (the embedded broker comes with `vbi serve`)"
+        )
+    from workers.celery_app import celery_app
+
+    argv = ["worker", "--loglevel", "INFO", "--concurrency", str(args.concurrency)]
+    if args.beat:
+        argv += ["--beat", "--schedule", str(s.data_dir / "celerybeat-schedule")]
+    celery_app.worker_main(argv)
+    return 0
+
+
+def _cmd_db_upgrade(args: argparse.Namespace) -> int:
+    from app.db import current_revision, upgrade
+
+    s = _settings()
+    s.data_dir.mkdir(parents=True, exist_ok=True)
+    upgrade(s.database_url)
+    print(f"database at revision {current_revision(s.database_url)}", file=sys.stderr)
+    return 0
+
+
+def _cmd_keys_create(args: argparse.Namespace) -> int:
+    from app import keys
+    from app.db import make_engine, make_sessionmaker, session_scope, upgrade
+
+    s = _settings()
+    s.data_dir.mkdir(parents=True, exist_ok=True)
+    upgrade(s.database_url)
+    engine = make_engine(s.database_url)
+    try:
+        with session_scope(make_sessionmaker(engine)) as session:
+            org, key = keys.create_key(session, args.org, name=args.name or "")
+            org_name = org.name
+    finally:
+        engine.dispose()
+    print(key)
+    print(f"created an API key for organisation '{org_name}' (shown once)", file=sys.stderr)
+    return 0
+
+
 def _add_synth_args(p: argparse.ArgumentParser, default_scenario: str | None) -> None:
     p.add_argument(
         "--scenario",
@@ -145,6 +222,33 @@ def build_parser() -> argparse.ArgumentParser:
     _add_synth_args(p, "handheld")
     p.add_argument("--out", help="output directory (default: a new temporary directory)")
     p.set_defaults(func=_cmd_demo)
+
+    p = sub.add_parser("serve", help="the embedded stack: Valkey, a worker and the API on SQLite")
+    p.add_argument("--host", default="127.0.0.1")
+    p.add_argument("--port", type=int, default=8000)
+    p.set_defaults(func=_cmd_serve)
+
+    p = sub.add_parser("api", help="the API process (production: VBI_BROKER_URL, VBI_DATABASE_URL)")
+    p.add_argument("--host")
+    p.add_argument("--port", type=int)
+    p.set_defaults(func=_cmd_api)
+
+    p = sub.add_parser("worker", help="a Celery worker process (production)")
+    p.add_argument("--concurrency", type=int, default=1)
+    p.add_argument("--beat", action="store_true", help="also run the periodic sweep (one worker only)")
+    p.set_defaults(func=_cmd_worker)
+
+    p = sub.add_parser("db", help="database maintenance")
+    dsub = p.add_subparsers(dest="db_command", required=True)
+    q = dsub.add_parser("upgrade", help="Alembic migrations to head")
+    q.set_defaults(func=_cmd_db_upgrade)
+
+    p = sub.add_parser("keys", help="API keys")
+    ksub = p.add_subparsers(dest="keys_command", required=True)
+    q = ksub.add_parser("create", help="print a new API key for an organisation (created if needed)")
+    q.add_argument("--org", required=True)
+    q.add_argument("--name", help="a label for the key")
+    q.set_defaults(func=_cmd_keys_create)
     return parser
 
 

@@ -22,6 +22,9 @@ from pathlib import Path
 
 from pipeline import synth
 
+# the vbi of this interpreter's environment, whether or not it is activated
+VBI = str(Path(sys.executable).with_name("vbi")) if Path(sys.executable).with_name("vbi").exists() else "vbi"
+
 DECODE = """
 import json, sys, time
 from pipeline.video import iter_frames
@@ -57,7 +60,7 @@ def bench_clip(clip: Path, spec: Path, repeat: int) -> dict[str, float]:
         dec_wall.append(w)
         dec_rss.append(rss)
         with tempfile.TemporaryDirectory() as tmp:
-            w, rss, _ = _measured(["vbi", "analyze", str(clip), "--spec", str(spec), "--out", tmp])
+            w, rss, _ = _measured([VBI, "analyze", str(clip), "--spec", str(spec), "--out", tmp])
             res = json.loads((Path(tmp) / "result.json").read_text())
         an_in.append(res["timings_s"]["total"])
         an_wall.append(w)

@@ -1,0 +1,221 @@
+"""Bystander privacy: people and faces blurred in every image that leaves the pipeline (seed 001, ALGORITHMS §4).
+
+:class:`Redactor` finds regions to hide and blurs them beyond recognition:
+
+* people: OpenCV's HOG people detector (Dalal–Triggs, the default SVM), multi-scale on a copy downscaled
+  to ``work_height_px``, with a negative ``hit_threshold`` (recall before precision: a false blur costs
+  little, a missed person is a privacy failure); or, given a COCO YOLO ONNX model, its ``person`` boxes
+  (:class:`pipeline.detection.YoloDetector`), which find far more of them, smaller ones and people cut by
+  the frame's edge included, with far fewer false ones (HOG takes tall vertical structures such as piers
+  for people). Padding the frame for HOG (replicated or mirrored) to catch people cut by the edge was
+  tried: it makes piers at the frame's edge into people;
+* faces, in both cases: OpenCV's Haar cascades, frontal and profile (the profile cascade only knows one
+  side, so it also runs on the mirrored image), on an equalised grey copy downscaled to
+  ``face_height_px``.
+
+Every box is grown by ``pad_frac`` of its width and height on each side and clamped to the frame; boxes
+that overlap by at least half of the smaller one (duplicates, a face inside its person) are merged into
+their bounding box. Each region is then pixelated (blocks of about 1/8 of its short side, at least 4 px)
+and Gaussian-blurred (σ = half a block), smallest region first, so where regions overlap the coarser
+blur wins; many images map to the same output, so the content cannot be recovered. Pixels outside every
+region are left exactly as they were. Boxes are (x, y, w, h): top-left
+corner, width, height in frame px (integers, pixel-area convention: columns x … x + w − 1).
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from .detection import YoloDetector, _as_bgr
+from .errors import InputError
+
+Box = tuple[int, int, int, int]
+"""(x, y, w, h) in frame px: top-left corner, width, height."""
+
+_HOG_WIN = (64, 128)
+
+
+def merge_boxes(boxes: list[Box], min_overlap: float = 0.5) -> list[Box]:
+    """Merge boxes that overlap by ≥ ``min_overlap`` of the smaller one's area into their bounding box.
+
+    Repeated until no such pair is left; boxes that only touch or overlap a little stay apart (merging
+    every overlap snowballs into the whole frame in a crowd). Sorted by area, smallest first.
+    """
+    rects = [tuple(int(v) for v in b) for b in boxes if b[2] > 0 and b[3] > 0]
+    changed = True
+    while changed:
+        changed = False
+        for i in range(len(rects)):
+            ax, ay, aw, ah = rects[i]
+            for j in range(i + 1, len(rects)):
+                bx, by, bw, bh = rects[j]
+                iw = min(ax + aw, bx + bw) - max(ax, bx)
+                ih = min(ay + ah, by + bh) - max(ay, by)
+                if iw > 0 and ih > 0 and iw * ih >= min_overlap * min(aw * ah, bw * bh):
+                    x0, y0 = min(ax, bx), min(ay, by)
+                    x1, y1 = max(ax + aw, bx + bw), max(ay + ah, by + bh)
+                    rects[i] = (x0, y0, x1 - x0, y1 - y0)
+                    del rects[j]
+                    changed = True
+                    break
+            if changed:
+                break
+    return sorted(rects, key=lambda b: (b[2] * b[3], b[1], b[0]))  # type: ignore[return-value]
+
+
+def pad_and_clamp(box: tuple[float, float, float, float], frac: float, frame_hw: tuple[int, int]) -> Box:
+    """``box`` (x, y, w, h, px) grown by ``frac`` of w and h on each side, rounded outwards, in the frame."""
+    x, y, w, h = box
+    fh, fw = frame_hw
+    x0 = max(0, math.floor(x - frac * w))
+    y0 = max(0, math.floor(y - frac * h))
+    x1 = min(fw, math.ceil(x + w + frac * w))
+    y1 = min(fh, math.ceil(y + h + frac * h))
+    return (x0, y0, max(0, x1 - x0), max(0, y1 - y0))
+
+
+def blur_region(img: np.ndarray, box: Box) -> None:
+    """Pixelate and blur ``img[box]`` in place, beyond recognition (blocks ≈ 1/8 of the short side, ≥ 4 px)."""
+    x, y, w, h = box
+    if w <= 0 or h <= 0:
+        return
+    roi = img[y : y + h, x : x + w]
+    block = max(4, round(min(w, h) / 8))
+    small = cv2.resize(roi, (max(1, -(-w // block)), max(1, -(-h // block))), interpolation=cv2.INTER_AREA)
+    big = cv2.resize(small, (w, h), interpolation=cv2.INTER_NEAREST)
+    roi[:] = cv2.GaussianBlur(big, (0, 0), sigmaX=block / 2, borderType=cv2.BORDER_REPLICATE)
+
+
+class Redactor:
+    """Finds people and faces in BGR frames and blurs them.
+
+    Parameters
+    ----------
+    yolo_model
+        A COCO YOLO ONNX model (class ``person``) to find people instead of HOG; None = HOG.
+    min_confidence
+        The YOLO model's person score threshold (unused with HOG).
+    pad_frac
+        Growth of every box on each side, as a fraction of its width / height.
+    work_height_px
+        Height of the downscaled copy HOG runs on, px (never upscaled). People shorter than about
+        96 · frame height / ``work_height_px`` px are not found by HOG (≈ 216 px at 1080p with 480).
+    hit_threshold
+        HOG's SVM margin (0 = OpenCV's default; negative = more detections).
+    hog_scale
+        HOG's pyramid step (> 1).
+    face_height_px
+        Height of the downscaled grey copy the face cascades run on, px (never upscaled); faces from
+        20 px there (40 px in a 1080p frame with 540).
+    faces
+        Run the face cascades.
+    merge_overlap
+        Merge two boxes when they overlap by at least this fraction of the smaller one's area.
+    """
+
+    def __init__(
+        self,
+        yolo_model: str | Path | None = None,
+        *,
+        min_confidence: float = 0.25,
+        pad_frac: float = 0.12,
+        work_height_px: int = 480,
+        hit_threshold: float = -0.3,
+        hog_scale: float = 1.05,
+        face_height_px: int = 540,
+        faces: bool = True,
+        merge_overlap: float = 0.5,
+    ):
+        if not 0.0 <= pad_frac <= 1.0:
+            raise InputError(f"pad_frac must be in [0, 1], got {pad_frac}")
+        if work_height_px < _HOG_WIN[1] or face_height_px < 40:
+            raise InputError(f"work_height_px must be ≥ {_HOG_WIN[1]} and face_height_px ≥ 40 px")
+        if hog_scale <= 1.0:
+            raise InputError(f"hog_scale must be > 1, got {hog_scale}")
+        self.pad_frac = float(pad_frac)
+        self.merge_overlap = float(merge_overlap)
+        self.work_height_px = int(work_height_px)
+        self.hit_threshold = float(hit_threshold)
+        self.hog_scale = float(hog_scale)
+        self.face_height_px = int(face_height_px)
+        self.yolo: YoloDetector | None = None
+        self.hog: cv2.HOGDescriptor | None = None
+        if yolo_model is not None:
+            self.yolo = YoloDetector(yolo_model, classes=["person"], min_confidence=min_confidence, iou=0.5)
+        else:
+            self.hog = cv2.HOGDescriptor()
+            self.hog.setSVMDetector(cv2.HOGDescriptor_getDefaultPeopleDetector())
+        self.cascades: list[tuple[cv2.CascadeClassifier, bool]] = []
+        """(cascade, run on the mirrored image too)."""
+        if faces:
+            for name, mirror in (("haarcascade_frontalface_alt2.xml", False), ("haarcascade_profileface.xml", True)):
+                path = Path(cv2.data.haarcascades) / name
+                cc = cv2.CascadeClassifier(str(path))
+                if cc.empty():
+                    raise InputError(f"{path}: cannot load OpenCV's face cascade")
+                self.cascades.append((cc, mirror))
+
+    # -- detection ---------------------------------------------------------------------------------------
+
+    def people(self, bgr: np.ndarray) -> list[tuple[float, float, float, float]]:
+        """Person boxes (x, y, w, h, frame px, unpadded, may overlap)."""
+        bgr = _as_bgr(bgr)
+        if self.yolo is not None:
+            return [d.box_xywh for d in self.yolo.detect(bgr)]
+        assert self.hog is not None
+        h, w = bgr.shape[:2]
+        s = min(1.0, self.work_height_px / h)
+        small = bgr if s == 1.0 else cv2.resize(bgr, (round(w * s), round(h * s)), interpolation=cv2.INTER_AREA)
+        sx, sy = small.shape[1] / w, small.shape[0] / h
+        rects, _ = self.hog.detectMultiScale(
+            small, hitThreshold=self.hit_threshold, winStride=(8, 8), padding=(8, 8), scale=self.hog_scale,
+            groupThreshold=1,
+        )
+        rects = np.asarray(rects, dtype=np.float64).reshape(-1, 4)
+        return [(x / sx, y / sy, rw / sx, rh / sy) for x, y, rw, rh in rects]
+
+    def faces(self, bgr: np.ndarray) -> list[tuple[float, float, float, float]]:
+        """Face boxes (x, y, w, h, frame px, unpadded) from the frontal and profile cascades."""
+        if not self.cascades:
+            return []
+        bgr = _as_bgr(bgr)
+        h, w = bgr.shape[:2]
+        s = min(1.0, self.face_height_px / h)
+        grey = cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY)
+        if s < 1.0:
+            grey = cv2.resize(grey, (round(w * s), round(h * s)), interpolation=cv2.INTER_AREA)
+        grey = cv2.equalizeHist(grey)
+        gw = grey.shape[1]
+        sx, sy = gw / w, grey.shape[0] / h
+        out = []
+        for cc, mirror in self.cascades:
+            for flip in (False, True) if mirror else (False,):
+                g = cv2.flip(grey, 1) if flip else grey
+                found = cc.detectMultiScale(g, scaleFactor=1.1, minNeighbors=3, minSize=(20, 20))
+                for x, y, fw, fh in np.asarray(found, dtype=np.float64).reshape(-1, 4):
+                    x = gw - x - fw if flip else x
+                    out.append((x / sx, y / sy, fw / sx, fh / sy))
+        return out
+
+    def regions(self, bgr: np.ndarray) -> list[Box]:
+        """The regions :meth:`redact` blurs: people and faces, padded, clamped, merged; (x, y, w, h) px."""
+        bgr = _as_bgr(bgr)
+        hw = bgr.shape[:2]
+        boxes = [pad_and_clamp(b, self.pad_frac, hw) for b in self.people(bgr) + self.faces(bgr)]
+        return merge_boxes(boxes, self.merge_overlap)
+
+    def redact(self, bgr: np.ndarray, regions: list[Box] | None = None) -> np.ndarray:
+        """A copy of ``bgr`` with ``regions`` (default: :meth:`regions`) blurred; the input is not changed."""
+        bgr = _as_bgr(bgr)
+        out = bgr.copy()
+        hw = bgr.shape[:2]
+        boxes = self.regions(bgr) if regions is None else [pad_and_clamp(b, 0.0, hw) for b in regions]
+        for box in sorted(boxes, key=lambda b: b[2] * b[3]):
+            blur_region(out, box)
+        return out
+
+    __call__ = redact
