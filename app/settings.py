@@ -46,6 +46,9 @@ class Settings(BaseSettings):
     job_requeue_after_s: int = Field(
         900, gt=0, description="A queued job untouched for this long may have lost its broker message."
     )
+    requeue_sweep_s: float = Field(
+        60.0, gt=0, description="Interval of the worker's periodic sweep for lost jobs, s."
+    )
     worker_max_memory_mb: int = Field(4096, gt=0, description="Celery worker_max_memory_per_child, MiB.")
     max_job_attempts: int = Field(3, ge=1, description="Claims of one job before it is failed for good.")
     retention_days: int = Field(30, ge=0, description="Days a raw upload is kept after its last job.")

@@ -6,7 +6,7 @@ acknowledged only after the task returns (``acks_late``) and given back when the
 an unacknowledged message only after a visibility timeout longer than the hard time limit; each child
 process is replaced when it grows past the memory limit. The database row, not the broker, is the
 source of truth: a redelivered message finds its job already claimed and does nothing
-(``workers.tasks``), and ``vbi.requeue_lost`` (every minute, from the embedded beat) finds jobs whose
+(``workers.tasks``), and ``vbi.requeue_lost`` (every ``requeue_sweep_s``, from the beat) finds jobs whose
 message or worker was lost.
 """
 
@@ -39,7 +39,7 @@ def make_celery(settings: Settings | None = None) -> Celery:
         accept_content=["json"],
         broker_connection_retry_on_startup=True,
         worker_hijack_root_logger=False,
-        beat_schedule={"requeue-lost-jobs": {"task": REQUEUE_TASK, "schedule": 60.0}},
+        beat_schedule={"requeue-lost-jobs": {"task": REQUEUE_TASK, "schedule": s.requeue_sweep_s}},
     )
     return app
 
