@@ -22,6 +22,7 @@ x … x + w − 1, (0, 0) is the top-left corner of the top-left pixel; boxes ar
 from __future__ import annotations
 
 import ast
+import math
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -75,19 +76,32 @@ class Letterbox:
 
 
 def physical_cores() -> int:
-    """Physical CPU cores this process may run on (hyper-threads counted once); at least 1."""
+    """Physical CPU cores this process may use (≥ 1).
+
+    The CPUs of its affinity mask with hyper-threads counted once, capped by a cgroup v2 CPU quota.
+    """
     try:
         cpus = sorted(os.sched_getaffinity(0))
     except AttributeError:  # not Linux
         return max(1, os.cpu_count() or 1)
-    cores = set()
+    cores: set[str | int] = set()
     for c in cpus:
         topo = Path(f"/sys/devices/system/cpu/cpu{c}/topology")
         try:
-            cores.add(((topo / "physical_package_id").read_text().strip(), (topo / "core_id").read_text().strip()))
+            cores.add(
+                (topo / "physical_package_id").read_text().strip() + ":" + (topo / "core_id").read_text()
+            )
         except OSError:
-            return max(1, len(cpus))
-    return max(1, len(cores))
+            cores = set(cpus)
+            break
+    n = len(cores)
+    try:
+        quota, period = Path("/sys/fs/cgroup/cpu.max").read_text().split()[:2]
+        if quota != "max":
+            n = min(n, math.ceil(int(quota) / int(period)))
+    except (OSError, ValueError):
+        pass
+    return max(1, n)
 
 
 PAD_MODES = ("centre", "bottom_right")
@@ -102,7 +116,7 @@ def letterbox(bgr: np.ndarray, size: tuple[int, int], pad: str = "centre") -> tu
     h0, w0 = bgr.shape[:2]
     hi, wi = size
     r = min(hi / h0, wi / w0)
-    w1, h1 = round(w0 * r), round(h0 * r)
+    w1, h1 = max(1, round(w0 * r)), max(1, round(h0 * r))
     img = bgr if (w1, h1) == (w0, h0) else cv2.resize(bgr, (w1, h1), interpolation=cv2.INTER_LINEAR)
     if pad == "centre":
         top, left = round((hi - h1) / 2 - 0.1), round((wi - w1) / 2 - 0.1)
@@ -115,7 +129,7 @@ def letterbox(bgr: np.ndarray, size: tuple[int, int], pad: str = "centre") -> tu
 
 
 def parse_names(text: str | None) -> dict[int, str] | None:
-    """Class names from Ultralytics' ``names`` metadata (a Python dict or list literal); None if unreadable."""
+    """Class names from Ultralytics' ``names`` metadata (a dict or list literal); None if unreadable."""
     if not text:
         return None
     try:
@@ -132,9 +146,12 @@ def parse_names(text: str | None) -> dict[int, str] | None:
         return None
 
 
-def _as_bgr(image: np.ndarray) -> np.ndarray:
+def as_bgr(image: np.ndarray) -> np.ndarray:
+    """``image`` as H×W×3 BGR uint8 (grey and BGRA are converted); InputError for anything else."""
     if not isinstance(image, np.ndarray) or image.dtype != np.uint8:
-        raise InputError(f"image must be a uint8 numpy array, got {getattr(image, 'dtype', type(image).__name__)}")
+        raise InputError(
+            f"image must be a uint8 numpy array, got {getattr(image, 'dtype', type(image).__name__)}"
+        )
     if image.ndim == 2 or (image.ndim == 3 and image.shape[2] == 1):
         return cv2.cvtColor(image, cv2.COLOR_GRAY2BGR)
     if image.ndim == 3 and image.shape[2] == 4:
@@ -204,7 +221,9 @@ class YoloDetector:
         opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
         opts.log_severity_level = 3
         try:
-            self.session = ort.InferenceSession(str(self.model_path), opts, providers=["CPUExecutionProvider"])
+            self.session = ort.InferenceSession(
+                str(self.model_path), opts, providers=["CPUExecutionProvider"]
+            )
         except Exception as e:  # onnxruntime raises its own types (InvalidProtobuf, Fail, …)
             msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
             raise InputError(f"{self.model_path}: not a loadable ONNX model ({msg[:200]})") from None
@@ -261,8 +280,10 @@ class YoloDetector:
         if len(shape) == 2:
             shape = (1, *shape)
         if len(shape) != 3 or shape[0] != 1:
-            raise InputError(f"{self.model_path}: cannot read output of shape {list(shape)} (expected [1, N, 5+C] "
-                             "YOLOv5 or [1, 4+C, N] YOLOv8/11)")
+            raise InputError(
+                f"{self.model_path}: cannot read output of shape {list(shape)} (expected [1, N, 5+C] "
+                "YOLOv5 or [1, 4+C, N] YOLOv8/11)"
+            )
         a, b = shape[1], shape[2]
         layout = None
         if self._names_from_model:
@@ -277,8 +298,10 @@ class YoloDetector:
             layout, c = "v8", a - 4
         if layout is None:
             known = f" with {len(self.class_names)} classes in its metadata" if self._names_from_model else ""
-            raise InputError(f"{self.model_path}: cannot read output of shape {list(shape)}{known} (expected "
-                             "[1, N, 5+C] YOLOv5 or [1, 4+C, N] YOLOv8/11, raw, without NMS)")
+            raise InputError(
+                f"{self.model_path}: cannot read output of shape {list(shape)}{known} (expected "
+                "[1, N, 5+C] YOLOv5 or [1, 4+C, N] YOLOv8/11, raw, without NMS)"
+            )
         self.layout = layout
         self._n_classes = c
         if not self._names_from_model:
@@ -305,13 +328,13 @@ class YoloDetector:
 
     def preprocess(self, bgr: np.ndarray) -> tuple[np.ndarray, Letterbox]:
         """Frame (BGR uint8) → network input ``[1, 3, H, W]`` (RGB, 0–1) and its letterbox transform."""
-        img, lb = letterbox(_as_bgr(bgr), self.input_size, self.pad)
+        img, lb = letterbox(as_bgr(bgr), self.input_size, self.pad)
         blob = cv2.dnn.blobFromImage(img, scalefactor=1.0 / 255.0, swapRB=True)
         return blob.astype(self._input_dtype, copy=False), lb
 
     def detect(self, bgr: np.ndarray) -> list[Detection]:
         """Detections in a BGR frame (uint8, H×W×3), best score first."""
-        bgr = _as_bgr(bgr)
+        bgr = as_bgr(bgr)
         blob, lb = self.preprocess(bgr)
         out = self.session.run([self.output_name], {self.input_name: blob})[0]
         return self.postprocess(np.asarray(out), lb, bgr.shape[:2])
@@ -319,14 +342,16 @@ class YoloDetector:
     __call__ = detect
 
     def postprocess(self, out: np.ndarray, lb: Letterbox, frame_hw: tuple[int, int]) -> list[Detection]:
-        """Raw output → detections in frame px (confidence, class filter, per-class NMS, mapping back, clip)."""
+        """Raw output → detections in frame px (confidence, class filter, per-class NMS, map back, clip)."""
         if self.layout is None:
             self._resolve_layout(tuple(out.shape))
         shape = out.shape if out.ndim == 3 else (1, *out.shape)
         if (self.layout == "v5" and shape[2] != 5 + self._n_classes) or (
             self.layout == "v8" and shape[1] != 4 + self._n_classes
         ):
-            raise InputError(f"{self.model_path}: output shape {list(out.shape)} changed from the model's layout")
+            raise InputError(
+                f"{self.model_path}: output shape {list(out.shape)} changed from the model's layout"
+            )
         rows = out.reshape(shape)[0]
         rows = rows if self.layout == "v5" else rows.T  # (N, features)
         rows = rows.astype(np.float32, copy=False)
@@ -348,8 +373,12 @@ class YoloDetector:
         xywh[:, :2] = boxes[:, :2] - boxes[:, 2:4] / 2
         xywh[:, 2:] = boxes[:, 2:4]
         keep = cv2.dnn.NMSBoxesBatched(
-            xywh.astype(np.float64).tolist(), score.tolist(), class_id.astype(np.int32).tolist(),
-            self.min_confidence, self.iou, top_k=self.max_detections,
+            xywh.astype(np.float64).tolist(),
+            score.tolist(),
+            class_id.astype(np.int32).tolist(),
+            self.min_confidence,
+            self.iou,
+            top_k=self.max_detections,
         )
         keep = np.asarray(keep, dtype=np.int64).reshape(-1)
         if keep.size == 0:
@@ -364,6 +393,12 @@ class YoloDetector:
         dets = []
         for i in np.flatnonzero((x2 > x1) & (y2 > y1)):
             cid = int(class_id[i])
-            dets.append(Detection(cid, self.class_names.get(cid, f"class_{cid}"), float(score[i]),
-                                  (float(x1[i]), float(y1[i]), float(x2[i] - x1[i]), float(y2[i] - y1[i]))))
+            dets.append(
+                Detection(
+                    cid,
+                    self.class_names.get(cid, f"class_{cid}"),
+                    float(score[i]),
+                    (float(x1[i]), float(y1[i]), float(x2[i] - x1[i]), float(y2[i] - y1[i])),
+                )
+            )
         return dets

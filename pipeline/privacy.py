@@ -1,4 +1,4 @@
-"""Bystander privacy: people and faces blurred in every image that leaves the pipeline (seed 001, ALGORITHMS §4).
+"""Bystander privacy: people and faces blurred in every image the pipeline lets out (seed 001, ALGORITHMS §4).
 
 :class:`Redactor` finds regions to hide and blurs them beyond recognition:
 
@@ -10,16 +10,21 @@
   for people). Padding the frame for HOG (replicated or mirrored) to catch people cut by the edge was
   tried: it makes piers at the frame's edge into people;
 * faces, in both cases: OpenCV's Haar cascades, frontal and profile (the profile cascade only knows one
-  side, so it also runs on the mirrored image), on an equalised grey copy downscaled to
-  ``face_height_px``.
+  side, so it also runs on the mirrored image), on a grey copy downscaled to ``face_height_px`` and
+  locally equalised (CLAHE: a global histogram equalisation lost the faces of ``bus.jpg`` once it was
+  pasted into a larger scene).
 
 Every box is grown by ``pad_frac`` of its width and height on each side and clamped to the frame; boxes
 that overlap by at least half of the smaller one (duplicates, a face inside its person) are merged into
-their bounding box. Each region is then pixelated (blocks of about 1/8 of its short side, at least 4 px)
-and Gaussian-blurred (σ = half a block), smallest region first, so where regions overlap the coarser
-blur wins; many images map to the same output, so the content cannot be recovered. Pixels outside every
-region are left exactly as they were. Boxes are (x, y, w, h): top-left
+their bounding box. Each region is then pixelated (blocks of about 1/8 of its short side, at least 4 px),
+blurred at that coarse resolution and scaled back up bilinearly, smallest region first, so where regions
+overlap the coarser blur wins; the output depends on the block means alone, so the content cannot be
+recovered. Pixels outside every region are left exactly as they were. Boxes are (x, y, w, h): top-left
 corner, width, height in frame px (integers, pixel-area convention: columns x … x + w − 1).
+
+Cost per 1080p frame on 2 CPU cores (best of 10): HOG ≈ 0.1 s, YOLOv8n ≈ 0.1 s, the three face cascade
+passes ≈ 1.3 s (``face_scale_factor=1.2`` or a smaller ``face_height_px`` trade faces for time), blurring
+≈ 0.02 s. For video, detect on every few frames and reuse the (padded) regions in between.
 """
 
 from __future__ import annotations
@@ -30,7 +35,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from .detection import YoloDetector, _as_bgr
+from .detection import YoloDetector, as_bgr
 from .errors import InputError
 
 Box = tuple[int, int, int, int]
@@ -45,7 +50,7 @@ def merge_boxes(boxes: list[Box], min_overlap: float = 0.5) -> list[Box]:
     Repeated until no such pair is left; boxes that only touch or overlap a little stay apart (merging
     every overlap snowballs into the whole frame in a crowd). Sorted by area, smallest first.
     """
-    rects = [tuple(int(v) for v in b) for b in boxes if b[2] > 0 and b[3] > 0]
+    rects: list[Box] = [(int(b[0]), int(b[1]), int(b[2]), int(b[3])) for b in boxes if b[2] > 0 and b[3] > 0]
     changed = True
     while changed:
         changed = False
@@ -64,7 +69,7 @@ def merge_boxes(boxes: list[Box], min_overlap: float = 0.5) -> list[Box]:
                     break
             if changed:
                 break
-    return sorted(rects, key=lambda b: (b[2] * b[3], b[1], b[0]))  # type: ignore[return-value]
+    return sorted(rects, key=lambda b: (b[2] * b[3], b[1], b[0]))
 
 
 def pad_and_clamp(box: tuple[float, float, float, float], frac: float, frame_hw: tuple[int, int]) -> Box:
@@ -79,15 +84,19 @@ def pad_and_clamp(box: tuple[float, float, float, float], frac: float, frame_hw:
 
 
 def blur_region(img: np.ndarray, box: Box) -> None:
-    """Pixelate and blur ``img[box]`` in place, beyond recognition (blocks ≈ 1/8 of the short side, ≥ 4 px)."""
+    """Pixelate and blur ``img[box]`` in place beyond recognition (blocks ≈ 1/8 of the short side, ≥ 4 px).
+
+    Block means (area average), a Gaussian of σ = 0.5 block over them, bilinear back to full size: the
+    output depends on the block means alone.
+    """
     x, y, w, h = box
     if w <= 0 or h <= 0:
         return
     roi = img[y : y + h, x : x + w]
     block = max(4, round(min(w, h) / 8))
     small = cv2.resize(roi, (max(1, -(-w // block)), max(1, -(-h // block))), interpolation=cv2.INTER_AREA)
-    big = cv2.resize(small, (w, h), interpolation=cv2.INTER_NEAREST)
-    roi[:] = cv2.GaussianBlur(big, (0, 0), sigmaX=block / 2, borderType=cv2.BORDER_REPLICATE)
+    small = cv2.GaussianBlur(small, (0, 0), sigmaX=0.5, borderType=cv2.BORDER_REPLICATE)
+    roi[:] = cv2.resize(small, (w, h), interpolation=cv2.INTER_LINEAR)
 
 
 class Redactor:
@@ -115,6 +124,11 @@ class Redactor:
         Run the face cascades.
     merge_overlap
         Merge two boxes when they overlap by at least this fraction of the smaller one's area.
+    head_frac
+        HOG boxes are first grown upwards by this fraction of their height: HOG often fits a window to the
+        body below a head (the part that identifies someone), e.g. for a person cut by the frame's edge.
+    face_scale_factor
+        The cascades' pyramid step (> 1); 1.2 is about 1.6× faster than 1.1 and finds fewer faces.
     """
 
     def __init__(
@@ -129,19 +143,25 @@ class Redactor:
         face_height_px: int = 540,
         faces: bool = True,
         merge_overlap: float = 0.5,
+        head_frac: float = 0.15,
+        face_scale_factor: float = 1.1,
     ):
         if not 0.0 <= pad_frac <= 1.0:
             raise InputError(f"pad_frac must be in [0, 1], got {pad_frac}")
         if work_height_px < _HOG_WIN[1] or face_height_px < 40:
             raise InputError(f"work_height_px must be ≥ {_HOG_WIN[1]} and face_height_px ≥ 40 px")
-        if hog_scale <= 1.0:
-            raise InputError(f"hog_scale must be > 1, got {hog_scale}")
+        if hog_scale <= 1.0 or face_scale_factor <= 1.0:
+            raise InputError(
+                f"hog_scale and face_scale_factor must be > 1, got {hog_scale}, {face_scale_factor}"
+            )
         self.pad_frac = float(pad_frac)
         self.merge_overlap = float(merge_overlap)
+        self.head_frac = float(head_frac)
         self.work_height_px = int(work_height_px)
         self.hit_threshold = float(hit_threshold)
         self.hog_scale = float(hog_scale)
         self.face_height_px = int(face_height_px)
+        self.face_scale_factor = float(face_scale_factor)
         self.yolo: YoloDetector | None = None
         self.hog: cv2.HOGDescriptor | None = None
         if yolo_model is not None:
@@ -149,10 +169,14 @@ class Redactor:
         else:
             self.hog = cv2.HOGDescriptor()
             self.hog.setSVMDetector(cv2.HOGDescriptor_getDefaultPeopleDetector())
+        self._clahe = cv2.createCLAHE(clipLimit=2.0, tileGridSize=(8, 8))
         self.cascades: list[tuple[cv2.CascadeClassifier, bool]] = []
         """(cascade, run on the mirrored image too)."""
         if faces:
-            for name, mirror in (("haarcascade_frontalface_alt2.xml", False), ("haarcascade_profileface.xml", True)):
+            for name, mirror in (
+                ("haarcascade_frontalface_alt2.xml", False),
+                ("haarcascade_profileface.xml", True),
+            ):
                 path = Path(cv2.data.haarcascades) / name
                 cc = cv2.CascadeClassifier(str(path))
                 if cc.empty():
@@ -163,39 +187,53 @@ class Redactor:
 
     def people(self, bgr: np.ndarray) -> list[tuple[float, float, float, float]]:
         """Person boxes (x, y, w, h, frame px, unpadded, may overlap)."""
-        bgr = _as_bgr(bgr)
+        bgr = as_bgr(bgr)
         if self.yolo is not None:
             return [d.box_xywh for d in self.yolo.detect(bgr)]
         assert self.hog is not None
         h, w = bgr.shape[:2]
         s = min(1.0, self.work_height_px / h)
-        small = bgr if s == 1.0 else cv2.resize(bgr, (round(w * s), round(h * s)), interpolation=cv2.INTER_AREA)
+        small = (
+            bgr if s == 1.0 else cv2.resize(bgr, (round(w * s), round(h * s)), interpolation=cv2.INTER_AREA)
+        )
         sx, sy = small.shape[1] / w, small.shape[0] / h
+        if small.shape[1] < _HOG_WIN[0] or small.shape[0] < _HOG_WIN[1]:
+            return []  # smaller than one window (and OpenCV's HOG crashes on it)
         rects, _ = self.hog.detectMultiScale(
-            small, hitThreshold=self.hit_threshold, winStride=(8, 8), padding=(8, 8), scale=self.hog_scale,
+            small,
+            hitThreshold=self.hit_threshold,
+            winStride=(8, 8),
+            padding=(8, 8),
+            scale=self.hog_scale,
             groupThreshold=1,
         )
         rects = np.asarray(rects, dtype=np.float64).reshape(-1, 4)
-        return [(x / sx, y / sy, rw / sx, rh / sy) for x, y, rw, rh in rects]
+        up = self.head_frac * rects[:, 3]  # HOG often locks onto the body below the head: grow upwards
+        return [
+            (x / sx, (y - u) / sy, rw / sx, (rh + u) / sy)
+            for (x, y, rw, rh), u in zip(rects, up, strict=True)
+        ]
 
     def faces(self, bgr: np.ndarray) -> list[tuple[float, float, float, float]]:
         """Face boxes (x, y, w, h, frame px, unpadded) from the frontal and profile cascades."""
         if not self.cascades:
             return []
-        bgr = _as_bgr(bgr)
+        bgr = as_bgr(bgr)
         h, w = bgr.shape[:2]
         s = min(1.0, self.face_height_px / h)
         grey = cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY)
         if s < 1.0:
             grey = cv2.resize(grey, (round(w * s), round(h * s)), interpolation=cv2.INTER_AREA)
-        grey = cv2.equalizeHist(grey)
+        grey = self._clahe.apply(grey)
         gw = grey.shape[1]
         sx, sy = gw / w, grey.shape[0] / h
         out = []
         for cc, mirror in self.cascades:
             for flip in (False, True) if mirror else (False,):
                 g = cv2.flip(grey, 1) if flip else grey
-                found = cc.detectMultiScale(g, scaleFactor=1.1, minNeighbors=3, minSize=(20, 20))
+                found = cc.detectMultiScale(
+                    g, scaleFactor=self.face_scale_factor, minNeighbors=3, minSize=(20, 20)
+                )
                 for x, y, fw, fh in np.asarray(found, dtype=np.float64).reshape(-1, 4):
                     x = gw - x - fw if flip else x
                     out.append((x / sx, y / sy, fw / sx, fh / sy))
@@ -203,14 +241,17 @@ class Redactor:
 
     def regions(self, bgr: np.ndarray) -> list[Box]:
         """The regions :meth:`redact` blurs: people and faces, padded, clamped, merged; (x, y, w, h) px."""
-        bgr = _as_bgr(bgr)
+        bgr = as_bgr(bgr)
         hw = bgr.shape[:2]
         boxes = [pad_and_clamp(b, self.pad_frac, hw) for b in self.people(bgr) + self.faces(bgr)]
         return merge_boxes(boxes, self.merge_overlap)
 
     def redact(self, bgr: np.ndarray, regions: list[Box] | None = None) -> np.ndarray:
-        """A copy of ``bgr`` with ``regions`` (default: :meth:`regions`) blurred; the input is not changed."""
-        bgr = _as_bgr(bgr)
+        """A copy of ``bgr`` with ``regions`` (default: :meth:`regions`) blurred; the input is not changed.
+
+        ``regions`` given here are clamped to the frame. A grey input gives a BGR copy.
+        """
+        bgr = as_bgr(bgr)
         out = bgr.copy()
         hw = bgr.shape[:2]
         boxes = self.regions(bgr) if regions is None else [pad_and_clamp(b, 0.0, hw) for b in regions]

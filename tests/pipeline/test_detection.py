@@ -6,14 +6,14 @@ image input, one constant raw output (plus 0 × the input's mean, so the input i
 
 from __future__ import annotations
 
-import struct
+import os
 from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
 
-from pipeline.detection import Detection, YoloDetector, letterbox, parse_names
+from pipeline.detection import Detection, YoloDetector, letterbox, parse_names, physical_cores
 from pipeline.errors import InputError
 
 DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data"
@@ -66,7 +66,12 @@ def _value_info(name: str, dims: list[int | str]) -> bytes:
 
 
 def _node(op: str, inputs: list[str], outputs: list[str], attrs: bytes = b"") -> bytes:
-    return b"".join(_bytes(1, i) for i in inputs) + b"".join(_bytes(2, o) for o in outputs) + _bytes(4, op) + attrs
+    return (
+        b"".join(_bytes(1, i) for i in inputs)
+        + b"".join(_bytes(2, o) for o in outputs)
+        + _bytes(4, op)
+        + attrs
+    )
 
 
 def write_const_model(
@@ -179,8 +184,9 @@ def test_class_filter_and_default_names(tmp_path):
 def test_dynamic_shapes_and_imgsz_metadata(tmp_path):
     rows, expected = _rows()
     meta = {**META, "imgsz": "[64, 64]"}
-    path = write_const_model(tmp_path / "dyn.onnx", rows[None], input_hw=("h", "w"), metadata=meta,
-                             dynamic_output=True)
+    path = write_const_model(
+        tmp_path / "dyn.onnx", rows[None], input_hw=("h", "w"), metadata=meta, dynamic_output=True
+    )
     det = YoloDetector(path)
     assert det.input_size == (64, 64)
     _check(det.detect(FRAME), expected)
@@ -252,6 +258,19 @@ def test_unreadable_outputs_and_bad_files(tmp_path):
     with pytest.raises(InputError, match="shape"):
         det.detect(np.zeros((10, 10, 2), np.uint8))
     assert len(det.detect(FRAME[..., 0])) == 5  # grey is accepted
+
+
+def test_session_options(tmp_path):
+    import onnxruntime as ort
+
+    rows, _ = _rows()
+    path = write_const_model(tmp_path / "v5.onnx", rows[None], metadata=META)
+    opts = YoloDetector(path).session.get_session_options()
+    assert 1 <= physical_cores() <= (os.cpu_count() or 1)
+    assert opts.intra_op_num_threads == physical_cores() and opts.inter_op_num_threads == 1
+    assert opts.execution_mode == ort.ExecutionMode.ORT_SEQUENTIAL
+    assert opts.graph_optimization_level == ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    assert YoloDetector(path, threads=1).session.get_session_options().intra_op_num_threads == 1
 
 
 def test_parse_names():
