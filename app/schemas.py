@@ -1,4 +1,4 @@
-"""The API's JSON bodies (CONTRACT §4), as pydantic models."""
+"""The API's JSON bodies (CONTRACT §4), as pydantic models read straight from the ORM rows."""
 
 from __future__ import annotations
 
@@ -7,10 +7,12 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict
 
-from app.models import Job, Video
-
 
 class VideoOut(BaseModel):
+    """A stored clip and what the probe found (``fps`` median, ``rotation`` applied to width/height)."""
+
+    model_config = ConfigDict(from_attributes=True)
+
     id: str
     filename: str
     size_bytes: int
@@ -25,26 +27,12 @@ class VideoOut(BaseModel):
     created_at: datetime
     raw_deleted_at: datetime | None = None
 
-    @classmethod
-    def of(cls, v: Video) -> VideoOut:
-        return cls(
-            id=v.id,
-            filename=v.filename,
-            size_bytes=v.size_bytes,
-            sha256=v.sha256,
-            width=v.width,
-            height=v.height,
-            fps=v.fps,
-            frames=v.frames,
-            duration_s=v.duration_s,
-            codec=v.codec,
-            rotation=v.rotation,
-            created_at=v.created_at,
-            raw_deleted_at=v.raw_deleted_at,
-        )
-
 
 class JobOut(BaseModel):
+    """A job's state; ``error`` is a problem object when it failed; ``spec`` has its defaults filled."""
+
+    model_config = ConfigDict(from_attributes=True)
+
     id: str
     video_id: str
     status: str
@@ -57,22 +45,6 @@ class JobOut(BaseModel):
     attempts: int
     spec: dict[str, Any]
 
-    @classmethod
-    def of(cls, j: Job) -> JobOut:
-        return cls(
-            id=j.id,
-            video_id=j.video_id,
-            status=j.status,
-            stage=j.stage,
-            progress=j.progress,
-            error=j.error,
-            created_at=j.created_at,
-            started_at=j.started_at,
-            finished_at=j.finished_at,
-            attempts=j.attempts,
-            spec=j.spec,
-        )
-
 
 class JobCreate(BaseModel):
     """``POST /api/v1/jobs``: the video and the job spec of CONTRACT §2."""
@@ -83,6 +55,8 @@ class JobCreate(BaseModel):
 
 
 class PageOut(BaseModel):
+    """One page of a list: ``next_offset`` is null on the last page."""
+
     items: list[Any]
     total: int
     limit: int

@@ -36,7 +36,7 @@ def _etag(job: Job) -> str:
 
 
 def _job_response(job: Job, status_code: int = 200, headers: dict[str, str] | None = None) -> Response:
-    body = JobOut.of(job).model_dump_json()
+    body = JobOut.model_validate(job).model_dump_json()
     return Response(
         body,
         status_code=status_code,
@@ -113,7 +113,7 @@ def list_jobs(
     except ValueError as err:
         raise validation_problem([("status", str(err))]) from err
     return PageOut(
-        items=[JobOut.of(j) for j in page.items],
+        items=[JobOut.model_validate(j) for j in page.items],
         total=page.total,
         limit=page.limit,
         offset=page.offset,

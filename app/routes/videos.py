@@ -99,7 +99,7 @@ async def upload_video(
         session.rollback()
         storage.delete(key)
         raise
-    return VideoOut.of(video)
+    return VideoOut.model_validate(video)
 
 
 @router.get("", response_model=PageOut)
@@ -111,7 +111,7 @@ def list_videos(
 ) -> PageOut:
     page = repo.list_videos(session, org.id, limit=limit, offset=offset)
     return PageOut(
-        items=[VideoOut.of(v) for v in page.items],
+        items=[VideoOut.model_validate(v) for v in page.items],
         total=page.total,
         limit=page.limit,
         offset=page.offset,
@@ -124,7 +124,7 @@ def get_video(video_id: str, org: OrgDep, session: SessionDep) -> VideoOut:
     video = repo.get_video(session, org.id, video_id)
     if video is None:
         raise not_found("Video", video_id)
-    return VideoOut.of(video)
+    return VideoOut.model_validate(video)
 
 
 @router.delete("/{video_id}", status_code=204)
