@@ -113,7 +113,7 @@ def authenticate(session: Session, key: str, *, now: datetime | None = None) -> 
     if not isinstance(key, str) or len(key) < ApiKey.PREFIX_LENGTH or len(key) > 512:
         return None
     digest = hash_api_key(key)
-    stmt = select(ApiKey.id, ApiKey.org_id, ApiKey.key_hash, ApiKey.revoked_at).where(
+    stmt = select(ApiKey.id, ApiKey.org_id, ApiKey.key_hash, ApiKey.revoked_at, ApiKey.last_used_at).where(
         ApiKey.prefix == key_prefix(key)
     )
     match = None
@@ -124,6 +124,10 @@ def authenticate(session: Session, key: str, *, now: datetime | None = None) -> 
         return None
     now = now or utcnow()
     stale = now - LAST_USED_RESOLUTION
+    if match.last_used_at is not None and match.last_used_at >= stale:
+        # fresh: no UPDATE at all (on SQLite even an UPDATE of no row takes the database's write lock,
+        # which every request would then queue for)
+        return session.get(Organisation, match.org_id)
     session.execute(
         update(ApiKey)
         .where(ApiKey.id == match.id, or_(ApiKey.last_used_at.is_(None), ApiKey.last_used_at < stale))

@@ -10,8 +10,9 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
+from app.repositories import PROBLEM_TYPE_BASE as TYPE_BASE
+
 PROBLEM_JSON = "application/problem+json"
-TYPE_BASE = "https://vbi.vision/problems/"
 
 
 class Problem(Exception):
@@ -77,6 +78,10 @@ def install(app: FastAPI) -> None:
     async def _validation(_: Request, exc: RequestValidationError) -> JSONResponse:
         errors = []
         for e in exc.errors():
+            if e.get("type") == "json_invalid":  # its loc is ("body", character offset): no field path
+                reason = (e.get("ctx") or {}).get("error", "")
+                errors.append(("", f"the body is not valid JSON{f': {reason}' if reason else ''}"))
+                continue
             loc = tuple(x for x in e.get("loc", ()) if x not in ("body", "query", "path", "header"))
             errors.append((_path(loc), str(e.get("msg", "invalid"))))
         return problem_response(validation_problem(errors))

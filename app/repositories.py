@@ -116,9 +116,13 @@ class DeletedVideo:
     job_ids: list[str] = field(default_factory=list)
 
 
+PROBLEM_TYPE_BASE = "https://vbi.vision/problems/"
+"""Problem ``type``s are URIs under this base, for the API's errors and the jobs' alike."""
+
+
 def problem(type_: str, title: str, detail: str, status: int = 500, **extra: Any) -> dict[str, Any]:
-    """An RFC 9457 problem object (a job's ``error``)."""
-    return {"type": type_, "title": title, "status": status, "detail": detail, **extra}
+    """An RFC 9457 problem object (a job's ``error``); ``type_`` is the name under the base URI."""
+    return {"type": PROBLEM_TYPE_BASE + type_, "title": title, "status": status, "detail": detail, **extra}
 
 
 def _page(session: Session, stmt: Select[Any], limit: int, offset: int) -> Page[Any]:

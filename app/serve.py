@@ -165,6 +165,37 @@ def prepare(settings: Settings) -> str | None:
         engine.dispose()
 
 
+def recover_orphans(settings: Settings, broker_url: str) -> list[str]:
+    """Requeue what the previous run of this stack left behind.
+
+    The embedded stack owns the only worker, so a job still ``running`` at start lost its worker when
+    the stack last stopped: it is queued again at once (not after the heartbeat timeout), and counts as
+    an attempt like any other lost worker. Returns the requeued ids."""
+    from datetime import timedelta
+
+    from app import repositories as repo
+    from app.db import make_engine, make_sessionmaker, session_scope
+    from app.models import utcnow
+    from app.queue import enqueue_analysis
+
+    engine = make_engine(settings.database_url)
+    try:
+        with session_scope(make_sessionmaker(engine)) as session:
+            now = utcnow()
+            ids = repo.requeue_candidates(
+                session,
+                now - timedelta(seconds=settings.job_requeue_after_s),
+                max_attempts=settings.max_job_attempts,
+                running_older_than=now + timedelta(seconds=1),
+                now=now,
+            )
+    finally:
+        engine.dispose()
+    for job_id in ids:
+        enqueue_analysis(broker_url, job_id)
+    return ids
+
+
 def serve(settings: Settings, host: str, port: int) -> int:
     """Run the embedded stack until Ctrl-C/SIGTERM or until one of its processes dies."""
     new_key = prepare(settings)
@@ -178,6 +209,13 @@ def serve(settings: Settings, host: str, port: int) -> int:
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         broker = stack.start_broker()
+        orphans = recover_orphans(settings, broker)
+        if orphans:
+            print(
+                f"vbi serve: requeued {len(orphans)} job(s) left running by the last stop",
+                file=sys.stderr,
+                flush=True,
+            )
         stack.start_worker()
         stack.start_api()
         print(

@@ -39,7 +39,14 @@ def make_celery(settings: Settings | None = None) -> Celery:
         accept_content=["json"],
         broker_connection_retry_on_startup=True,
         worker_hijack_root_logger=False,
-        beat_schedule={"requeue-lost-jobs": {"task": REQUEUE_TASK, "schedule": s.requeue_sweep_s}},
+        beat_schedule={
+            # a sweep that waited behind a long job is stale: dropped unconsumed, not run late in a pile
+            "requeue-lost-jobs": {
+                "task": REQUEUE_TASK,
+                "schedule": s.requeue_sweep_s,
+                "options": {"expires": s.requeue_sweep_s},
+            }
+        },
     )
     return app
 

@@ -577,7 +577,7 @@ def test_a_clip_that_kills_its_worker_fails_after_max_attempts(session: Session,
         assert ids == ([job.id] if attempt < 3 else [])
     got = repo.get_job(session, job.org_id, job.id)
     assert got.status == "failed" and got.finished_at is not None
-    assert got.error["type"] == "worker-lost"
+    assert got.error["type"].endswith("/worker-lost")
     assert got.error["detail"].startswith("the clip stopped its worker 3 times")
     assert repo.claim(session, job.id) is False
 
