@@ -7,6 +7,7 @@ what is wrong, no traceback); 1 for anything else.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import tempfile
 import time
@@ -149,13 +150,23 @@ def _cmd_worker(args: argparse.Namespace) -> int:
         raise InputError(
             "VBI_BROKER_URL: required for `vbi worker` (the embedded broker comes with `vbi serve`)"
         )
-    from workers.celery_app import celery_app
-
-    argv = ["worker", "--loglevel", "INFO", "--concurrency", str(args.concurrency)]
+    # exec Celery on the workers' app by name: app/ does not import workers/
+    argv = [
+        sys.executable,
+        "-m",
+        "celery",
+        "-A",
+        "workers.celery_app",
+        "worker",
+        "--loglevel",
+        "INFO",
+        "--concurrency",
+        str(args.concurrency),
+    ]
     if args.beat:
         argv += ["--beat", "--schedule", str(s.data_dir / "celerybeat-schedule")]
-    celery_app.worker_main(argv)
-    return 0
+    os.execv(sys.executable, argv)
+    return 0  # not reached
 
 
 def _cmd_db_upgrade(args: argparse.Namespace) -> int:
