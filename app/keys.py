@@ -125,8 +125,8 @@ def authenticate(session: Session, key: str, *, now: datetime | None = None) -> 
     now = now or utcnow()
     stale = now - LAST_USED_RESOLUTION
     if match.last_used_at is not None and match.last_used_at >= stale:
-        # fresh: no UPDATE at all (on SQLite even an UPDATE of no row takes the database's write lock,
-        # which every request would then queue for)
+        # written less than a minute ago: no UPDATE at all. On SQLite even an UPDATE that changes no row
+        # takes the database's write lock, and concurrent requests queue for it (bench/api.py: p99 halved).
         return session.get(Organisation, match.org_id)
     session.execute(
         update(ApiKey)

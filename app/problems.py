@@ -3,6 +3,7 @@ for validation, ``errors`` [{field, message}] with CONTRACT-style field paths.""
 
 from __future__ import annotations
 
+import logging
 from typing import Any
 
 from fastapi import FastAPI, Request
@@ -13,6 +14,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from app.repositories import PROBLEM_TYPE_BASE as TYPE_BASE
 
 PROBLEM_JSON = "application/problem+json"
+log = logging.getLogger("vbi.api")
 
 
 class Problem(Exception):
@@ -85,6 +87,13 @@ def install(app: FastAPI) -> None:
             loc = tuple(x for x in e.get("loc", ()) if x not in ("body", "query", "path", "header"))
             errors.append((_path(loc), str(e.get("msg", "invalid"))))
         return problem_response(validation_problem(errors))
+
+    @app.exception_handler(Exception)
+    async def _unexpected(_: Request, exc: Exception) -> JSONResponse:
+        log.error("unhandled error", exc_info=exc)
+        return problem_response(
+            Problem(500, "internal-error", "Internal error", "the server failed; the error was logged")
+        )
 
     @app.exception_handler(StarletteHTTPException)
     async def _http(_: Request, exc: StarletteHTTPException) -> JSONResponse:

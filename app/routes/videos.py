@@ -22,6 +22,11 @@ from pipeline.video import probe
 router = APIRouter(prefix="/api/v1/videos", tags=["videos"])
 
 CHUNK = 1 << 20
+MULTIPART_ENVELOPE = 64 << 10  # room for a multipart body's boundaries and part headers, bytes
+
+
+def _too_large(limit: int) -> Problem:
+    return Problem(413, "too-large", "Upload too large", f"the limit is {limit} bytes")
 
 
 async def _file_chunks(upload: UploadFile):
@@ -42,6 +47,12 @@ async def upload_video(
     field ``file``. Streamed to storage (never held in memory), then probed; a body that is not a
     decodable video is refused (415, ``not-a-video``) and nothing is kept."""
     ctype = request.headers.get("content-type", "").split(";")[0].strip().lower()
+    declared = request.headers.get("content-length", "")
+    # a declared size over the limit is refused before a byte is read (multipart: plus its envelope)
+    envelope = MULTIPART_ENVELOPE if ctype == "multipart/form-data" else 0
+    if declared.isdigit() and int(declared) > settings.max_upload_bytes + envelope:
+        raise _too_large(settings.max_upload_bytes)
+    form = None
     if ctype == "multipart/form-data":
         # Starlette spools the part to a temporary file beyond 1 MB, so memory stays flat here too
         form = await request.form(max_files=1, max_fields=4)
@@ -64,42 +75,46 @@ async def upload_video(
             "Unsupported media type",
             f"send the clip as video/* or multipart/form-data, not '{ctype or 'nothing'}'",
         )
-    video_id = new_id()
-    key = video_key(org.id, video_id)
     try:
-        size, digest = await storage.put_stream_async(key, chunks, settings.max_upload_bytes)
-    except UploadTooLarge as err:
-        raise Problem(
-            413, "too-large", "Upload too large", f"the limit is {settings.max_upload_bytes} bytes"
-        ) from err
-    except ClientDisconnect as err:  # nothing was kept; nobody is listening for an answer
-        raise Problem(400, "upload-aborted", "Upload interrupted", "the client disconnected") from err
-    path = storage.local_path(key)
-    try:
-        info = await asyncio.to_thread(probe, path)
-    except VideoError as err:
-        storage.delete(key)
-        raise Problem(415, "not-a-video", "Not a video", _client_message(err, str(path), filename)) from err
-    except BaseException:
-        storage.delete(key)
-        raise
-    try:
-        video = repo.create_video(
-            session,
-            org.id,
-            storage_key=key,
-            size_bytes=size,
-            sha256=digest,
-            info=info,
-            filename=filename,
-            video_id=video_id,
-        )
-        session.commit()
-    except BaseException:
-        session.rollback()
-        storage.delete(key)
-        raise
-    return VideoOut.model_validate(video)
+        video_id = new_id()
+        key = video_key(org.id, video_id)
+        try:
+            size, digest = await storage.put_stream_async(key, chunks, settings.max_upload_bytes)
+        except UploadTooLarge as err:
+            raise _too_large(settings.max_upload_bytes) from err
+        except ClientDisconnect as err:  # nothing was kept; nobody is listening for an answer
+            raise Problem(400, "upload-aborted", "Upload interrupted", "the client disconnected") from err
+        path = storage.local_path(key)
+        try:
+            info = await asyncio.to_thread(probe, path)
+        except VideoError as err:
+            storage.delete(key)
+            raise Problem(
+                415, "not-a-video", "Not a video", _client_message(err, str(path), filename)
+            ) from err
+        except BaseException:
+            storage.delete(key)
+            raise
+        try:
+            video = repo.create_video(
+                session,
+                org.id,
+                storage_key=key,
+                size_bytes=size,
+                sha256=digest,
+                info=info,
+                filename=filename,
+                video_id=video_id,
+            )
+            session.commit()
+        except BaseException:
+            session.rollback()
+            storage.delete(key)
+            raise
+        return VideoOut.model_validate(video)
+    finally:
+        if form is not None:
+            await form.close()
 
 
 @router.get("", response_model=PageOut)
