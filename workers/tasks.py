@@ -31,7 +31,7 @@ from workers.celery_app import ANALYZE_TASK, REQUEUE_TASK, celery_app
 log = logging.getLogger("vbi.worker")
 
 PROGRESS_EVERY_S = 1.0  # at most one progress write a second
-CANCEL_POLL_EVERY_S = 1.0  # at most one cancellation read a second
+CANCEL_POLL_EVERY_S = 0.5  # at most two cancellation reads a second
 
 
 @lru_cache(maxsize=1)

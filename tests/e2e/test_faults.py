@@ -133,7 +133,8 @@ def test_cancel_running_job(embedded_stack: h.Stack, big_clip: Path, static_clip
     with stack.client() as c:
         video = h.upload_raw(c, big_clip / "clip.mp4")
         job = h.create_job(c, video["id"], _spec(big_clip))
-        h.poll_job(c, job["id"], h.running_with_progress(min_progress=0.05), 60, stack.logs)
+        # cancel as soon as it runs: the whole analysis takes only ~2 s on a quiet machine
+        h.poll_job(c, job["id"], h.running_with_progress(), 60, stack.logs, 0.02)
         t0 = time.monotonic()
         r = c.post(f"/api/v1/jobs/{job['id']}/cancel")
         assert r.status_code == 202, r.text
