@@ -150,21 +150,10 @@ def _cmd_worker(args: argparse.Namespace) -> int:
         raise InputError(
             "VBI_BROKER_URL: required for `vbi worker` (the embedded broker comes with `vbi serve`)"
         )
-    # exec Celery on the workers' app by name: app/ does not import workers/
-    argv = [
-        sys.executable,
-        "-m",
-        "celery",
-        "-A",
-        "workers.celery_app",
-        "worker",
-        "--loglevel",
-        "INFO",
-        "--concurrency",
-        str(args.concurrency),
-    ]
-    if args.beat:
-        argv += ["--beat", "--schedule", str(s.data_dir / "celerybeat-schedule")]
+    from app.serve import worker_argv
+
+    s.data_dir.mkdir(parents=True, exist_ok=True)  # the beat keeps its schedule there
+    argv = worker_argv(s, concurrency=args.concurrency, beat=args.beat)
     os.execv(sys.executable, argv)
     return 0  # not reached
 

@@ -22,6 +22,26 @@ from app.settings import Settings
 _STOP_GRACE_S = 10.0
 
 
+def worker_argv(settings: Settings, *, concurrency: int, beat: bool) -> list[str]:
+    """The command of a Celery worker on ``workers.celery_app``, named, not imported (``app`` does not
+    import ``workers``); with ``beat`` it also runs the periodic sweep for lost jobs."""
+    argv = [
+        sys.executable,
+        "-m",
+        "celery",
+        "-A",
+        "workers.celery_app",
+        "worker",
+        "--loglevel",
+        "INFO",
+        "--concurrency",
+        str(concurrency),
+    ]
+    if beat:
+        argv += ["--beat", "--schedule", str(settings.data_dir / "celerybeat-schedule")]
+    return argv
+
+
 @dataclass
 class _Child:
     name: str
@@ -85,27 +105,8 @@ class Stack:
         self.children.append(_Child(name, proc))
 
     def start_worker(self) -> None:
-        beat_file = self.settings.data_dir / "celerybeat-schedule"
-        self.spawn(
-            "worker",
-            [
-                sys.executable,
-                "-m",
-                "celery",
-                "-A",
-                "workers.celery_app",
-                "worker",
-                "--beat",
-                "--schedule",
-                str(beat_file),
-                "--concurrency",
-                "1",
-                "--loglevel",
-                "INFO",
-                "--hostname",
-                f"vbi-serve-{os.getpid()}@%h",
-            ],
-        )
+        argv = worker_argv(self.settings, concurrency=1, beat=True)
+        self.spawn("worker", [*argv, "--hostname", f"vbi-serve-{os.getpid()}@%h"])
 
     def start_api(self) -> None:
         self.spawn(
