@@ -131,17 +131,16 @@ def _cmd_serve(args: argparse.Namespace) -> int:
 
 
 def _cmd_api(args: argparse.Namespace) -> int:
-    import uvicorn
-
     s = _settings()
     if not s.broker_url:
         raise InputError(
             "VBI_BROKER_URL: required for `vbi api` (the embedded broker comes with `vbi serve`)"
         )
-    uvicorn.run(
-        "app.main:create_app", factory=True, host=args.host or s.api_host, port=args.port or s.api_port
-    )
-    return 0
+    from app.serve import api_argv
+
+    workers = args.workers or s.api_workers
+    os.execv(sys.executable, api_argv(args.host or s.api_host, args.port or s.api_port, workers=workers))
+    return 0  # not reached
 
 
 def _cmd_worker(args: argparse.Namespace) -> int:
@@ -231,6 +230,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("api", help="the API process (production: VBI_BROKER_URL, VBI_DATABASE_URL)")
     p.add_argument("--host")
     p.add_argument("--port", type=int)
+    p.add_argument("--workers", type=int, help="API processes (default VBI_API_WORKERS, 1)")
     p.set_defaults(func=_cmd_api)
 
     p = sub.add_parser("worker", help="a Celery worker process (production)")

@@ -7,12 +7,15 @@ from typing import Annotated
 
 from fastapi import Depends, Request
 from sqlalchemy.orm import Session
+from starlette.concurrency import run_in_threadpool
 
 from app import keys
-from app.models import Organisation
+from app.authcache import Caller
 from app.problems import Problem
 from app.settings import Settings
 from app.storage import LocalStorage
+
+_CHALLENGE = {"WWW-Authenticate": 'Bearer realm="vbi"'}
 
 
 def get_settings_dep(request: Request) -> Settings:
@@ -35,29 +38,41 @@ def get_session(request: Request) -> Iterator[Session]:
         session.close()
 
 
-def current_org(request: Request, session: Annotated[Session, Depends(get_session)]) -> Organisation:
-    """The organisation of the ``Authorization: Bearer <key>`` header; 401 otherwise."""
+def _unauthorized(title: str, detail: str) -> Problem:
+    return Problem(401, "unauthorized", title, detail, headers=_CHALLENGE)
+
+
+def _authenticate_in_db(request: Request, token: str) -> Caller | None:
+    with request.app.state.sessionmaker() as session:
+        ids = keys.authenticate_ids(session, token)
+        session.commit()  # authenticate_ids may record last_used_at
+    return None if ids is None else Caller(*ids)
+
+
+async def current_org(request: Request) -> Caller:
+    """The organisation of the ``Authorization: Bearer <key>`` header; 401 otherwise.
+
+    Async, with its own short session, so that a remembered key (:mod:`app.authcache`) costs no
+    thread-pool hop and no query."""
     header = request.headers.get("authorization", "")
     scheme, _, token = header.partition(" ")
-    challenge = {"WWW-Authenticate": 'Bearer realm="vbi"'}
-    if scheme.lower() != "bearer" or not token.strip():
-        raise Problem(
-            401,
-            "unauthorized",
-            "API key required",
-            "send 'Authorization: Bearer <api key>'",
-            headers=challenge,
-        )
-    org = keys.authenticate(session, token.strip())
-    if org is None:
-        raise Problem(
-            401, "unauthorized", "Invalid API key", "the API key is unknown or revoked", headers=challenge
-        )
-    session.commit()  # authenticate may record last_used_at
-    return org
+    token = token.strip()
+    if scheme.lower() != "bearer" or not token:
+        raise _unauthorized("API key required", "send 'Authorization: Bearer <api key>'")
+    if len(token) > keys.MAX_KEY_LENGTH:
+        raise _unauthorized("Invalid API key", "the API key is unknown or revoked")
+    cache = request.app.state.auth_cache
+    digest = keys.hash_api_key(token)
+    caller = cache.get(digest)
+    if caller is None:
+        caller = await run_in_threadpool(_authenticate_in_db, request, token)
+        if caller is None:
+            raise _unauthorized("Invalid API key", "the API key is unknown or revoked")
+        cache.put(digest, caller)
+    return caller
 
 
 SessionDep = Annotated[Session, Depends(get_session)]
-OrgDep = Annotated[Organisation, Depends(current_org)]
+OrgDep = Annotated[Caller, Depends(current_org)]
 SettingsDep = Annotated[Settings, Depends(get_settings_dep)]
 StorageDep = Annotated[LocalStorage, Depends(get_storage)]

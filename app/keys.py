@@ -25,6 +25,7 @@ __all__ = [
     "BOOTSTRAP_ORG",
     "MIN_KEY_LENGTH",
     "authenticate",
+    "authenticate_ids",
     "create_key",
     "ensure_bootstrap_key",
     "ensure_organisation",
@@ -38,6 +39,7 @@ __all__ = [
 KEY_PREFIX = "vbi_"
 BOOTSTRAP_ORG = "default"
 MIN_KEY_LENGTH = 16  # a key set by hand (VBI_BOOTSTRAP_API_KEY) must be at least this long
+MAX_KEY_LENGTH = 512  # longer bearer tokens are refused unhashed
 LAST_USED_RESOLUTION = timedelta(minutes=1)
 
 
@@ -105,12 +107,19 @@ def ensure_bootstrap_key(session: Session, key: str) -> Organisation:
 
 
 def authenticate(session: Session, key: str, *, now: datetime | None = None) -> Organisation | None:
-    """The organisation of ``key``, or None for an unknown, malformed or revoked key.
+    """The organisation of ``key``, or None for an unknown, malformed or revoked key (see
+    :func:`authenticate_ids`)."""
+    ids = authenticate_ids(session, key, now=now)
+    return None if ids is None else session.get(Organisation, ids[0])
+
+
+def authenticate_ids(session: Session, key: str, *, now: datetime | None = None) -> tuple[str, str] | None:
+    """``(org_id, key_id)`` of ``key``, or None for an unknown, malformed or revoked key.
 
     Rows are found by prefix, then the full hashes compared in constant time. ``last_used_at`` is
     written at most once a minute per key (a conditional UPDATE, so concurrent requests do not all write).
     """
-    if not isinstance(key, str) or len(key) < ApiKey.PREFIX_LENGTH or len(key) > 512:
+    if not isinstance(key, str) or len(key) < ApiKey.PREFIX_LENGTH or len(key) > MAX_KEY_LENGTH:
         return None
     digest = hash_api_key(key)
     stmt = select(ApiKey.id, ApiKey.org_id, ApiKey.key_hash, ApiKey.revoked_at, ApiKey.last_used_at).where(
@@ -127,14 +136,14 @@ def authenticate(session: Session, key: str, *, now: datetime | None = None) -> 
     if match.last_used_at is not None and match.last_used_at >= stale:
         # written less than a minute ago: no UPDATE at all. On SQLite even an UPDATE that changes no row
         # takes the database's write lock, and concurrent requests queue for it (bench/api.py: p99 halved).
-        return session.get(Organisation, match.org_id)
+        return match.org_id, match.id
     session.execute(
         update(ApiKey)
         .where(ApiKey.id == match.id, or_(ApiKey.last_used_at.is_(None), ApiKey.last_used_at < stale))
         .values(last_used_at=now)
         .execution_options(synchronize_session=False)
     )
-    return session.get(Organisation, match.org_id)
+    return match.org_id, match.id
 
 
 def revoke_key(session: Session, org_id: str, key_id: str, *, now: datetime | None = None) -> bool:

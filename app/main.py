@@ -7,7 +7,9 @@ from contextlib import asynccontextmanager
 from fastapi import FastAPI
 
 from app import problems
+from app.authcache import AuthCache
 from app.db import make_engine, make_sessionmaker
+from app.polling import PollingFastPath
 from app.routes import health, jobs, videos
 from app.settings import Settings, get_settings
 from app.storage import LocalStorage
@@ -43,8 +45,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.engine = engine
     app.state.sessionmaker = make_sessionmaker(engine)
     app.state.storage = LocalStorage(s.storage_dir)
+    app.state.auth_cache = AuthCache(s.auth_cache_s)
+    # primary-key reads that may run on the event loop (app.polling.job_view_async)
+    app.state.inline_reads = engine.dialect.name == "sqlite"
     problems.install(app)
-    app.include_router(health.router)
+    app.add_middleware(PollingFastPath, state=app.state)
+    app.include_router(jobs.router)  # first: routes are matched in order, and clients poll a job's
     app.include_router(videos.router)
-    app.include_router(jobs.router)
+    app.include_router(health.router)
     return app

@@ -24,7 +24,17 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any, Generic, TypeVar
 
-from sqlalchemy import ColumnElement, Select, delete, func, select, update
+from sqlalchemy import (
+    ColumnElement,
+    Connection,
+    RowMapping,
+    Select,
+    bindparam,
+    delete,
+    func,
+    select,
+    update,
+)
 from sqlalchemy.orm import Session
 
 from app.db import insert_ignoring_conflict
@@ -298,6 +308,16 @@ def get_job(session: Session, org_id: str, job_id: str) -> Job | None:
     """The organisation's job ``job_id`` as it is in the database now, or None."""
     stmt = select(Job).where(Job.id == job_id, Job.org_id == org_id)
     return session.scalar(stmt.execution_options(populate_existing=True))
+
+
+def job_row(conn: Connection, org_id: str, job_id: str) -> RowMapping | None:
+    """The organisation's job ``job_id`` as a plain row (Core: no ORM identity map), or None.
+
+    The polling route's query, built once: a fraction of the ORM lookup's cost (bench/api.py)."""
+    return conn.execute(_JOB_ROW, {"job_id": job_id, "org_id": org_id}).mappings().one_or_none()
+
+
+_JOB_ROW = select(*Job.__table__.c).where(Job.id == bindparam("job_id"), Job.org_id == bindparam("org_id"))
 
 
 def list_jobs(

@@ -42,6 +42,33 @@ def worker_argv(settings: Settings, *, concurrency: int, beat: bool) -> list[str
     return argv
 
 
+def api_argv(host: str, port: int, *, workers: int = 1, log_level: str = "info") -> list[str]:
+    """The command of the API: uvicorn on ``app.main:create_app`` with ``workers`` processes.
+
+    The event loop is asyncio's, not uvloop's even where it is installed: under many concurrent keep-alive
+    clients uvloop served some connections seconds late (p99 0.7–1.3 s against 50 ms with asyncio at
+    100 clients, bench/api.py); the HTTP parser is httptools."""
+    return [
+        sys.executable,
+        "-m",
+        "uvicorn",
+        "app.main:create_app",
+        "--factory",
+        "--host",
+        host,
+        "--port",
+        str(port),
+        "--workers",
+        str(workers),
+        "--loop",
+        "asyncio",
+        "--http",
+        "httptools",
+        "--log-level",
+        log_level,
+    ]
+
+
 @dataclass
 class _Child:
     name: str
@@ -109,22 +136,7 @@ class Stack:
         self.spawn("worker", [*argv, "--hostname", f"vbi-serve-{os.getpid()}@%h"])
 
     def start_api(self) -> None:
-        self.spawn(
-            "api",
-            [
-                sys.executable,
-                "-m",
-                "uvicorn",
-                "app.main:create_app",
-                "--factory",
-                "--host",
-                self.host,
-                "--port",
-                str(self.port),
-                "--log-level",
-                "info",
-            ],
-        )
+        self.spawn("api", api_argv(self.host, self.port, workers=self.settings.api_workers))
 
     def first_exited(self) -> _Child | None:
         return next((c for c in self.children if c.proc.poll() is not None), None)

@@ -52,6 +52,10 @@ class Settings(BaseSettings):
     worker_max_memory_mb: int = Field(4096, gt=0, description="Celery worker_max_memory_per_child, MiB.")
     max_job_attempts: int = Field(3, ge=1, description="Claims of one job before it is failed for good.")
     retention_days: int = Field(30, ge=0, description="Days a raw upload is kept after its last job.")
+    auth_cache_s: float = Field(
+        5.0, ge=0, description="Seconds an API process remembers a key that authenticated (0: off)."
+    )
+    api_workers: int = Field(1, ge=1, le=64, description="API processes of `vbi api` (uvicorn workers).")
     api_host: str = "127.0.0.1"
     api_port: int = Field(8000, ge=0, le=65535)
 

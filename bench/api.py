@@ -1,16 +1,20 @@
 """The API on loopback (issue 3): latency of ``GET /api/v1/jobs/{id}`` under concurrent clients, and a
 2 GiB streamed upload's throughput and the API process's memory.
 
-The API runs as ``uvicorn --factory app.main:create_app`` in a subprocess (one process, SQLite in a
-temporary data dir, broker ``redis://127.0.0.1:6379/13`` — nothing is enqueued: the one job row is made
-directly in the database). Clients are one ``httpx.AsyncClient`` (keep-alive, one connection per client)
-in this process, each sending its next request when the previous one answered (a closed loop), after a
-warm-up. The upload is a raw body (``Content-Type: video/mp4``) streamed from a generator: not a video,
-so the API stores all of it, probes it, deletes it and answers 415 (the path of any large upload except
-the final INSERT). Memory: the API's VmHWM (peak RSS) is reset through ``/proc/<pid>/clear_refs`` before
-the upload and read after; VmRSS is also sampled during it.
+The API runs as ``vbi api`` runs it (``app.serve.api_argv``: uvicorn, asyncio loop, httptools) in a
+subprocess with 1 or more worker processes, SQLite in a temporary data dir, broker
+``redis://127.0.0.1:6379/13`` (nothing is enqueued: the one job row is made directly in the database).
+Clients are closed-loop keep-alive connections, each sending its next request when the previous one
+answered: with ``--load wrk`` (default when ``wrk`` is installed: a C load generator, so that the load
+costs little of the machine's CPU) one ``wrk -t1 -cN`` run per level after a warm-up run; with
+``--load httpx``, ``httpx.AsyncClient`` clients in load processes. Rows: plain GETs (200) and
+conditional ones (``If-None-Match`` of the current ETag, answered 304: what a polling client sends).
+The upload (one API process) is a raw body (``Content-Type: video/mp4``) streamed from a generator:
+not a video, so the API stores all of it, probes it, deletes it and answers 415 (the path of any large
+upload except the final INSERT). Memory: the API's VmHWM (peak RSS) is reset through
+``/proc/<pid>/clear_refs`` before the upload and read after; VmRSS is also sampled during it.
 
-    python bench/api.py [--requests 3000] [--clients 10 100 200] [--upload-mib 2048]
+    python bench/api.py [--workers 1 2] [--clients 10 100 200] [--seconds 10] [--upload-mib 2048]
 
 Targets (issue 3): p99 ≤ 25 ms at 100 concurrent clients; memory growth during the upload ≤ 50 MB.
 """
@@ -21,12 +25,13 @@ import argparse
 import asyncio
 import os
 import queue
+import re
 import secrets
+import shutil
 import signal
 import socket
 import statistics
 import subprocess
-import sys
 import tempfile
 import threading
 import time
@@ -100,7 +105,9 @@ def _prepare(data_dir: Path, key: str) -> str:
         engine.dispose()
 
 
-def _start_api(data_dir: Path, key: str, port: int, max_upload: int) -> subprocess.Popen:
+def _start_api(data_dir: Path, key: str, port: int, max_upload: int, workers: int = 1) -> subprocess.Popen:
+    from app.serve import api_argv
+
     env = {
         **os.environ,
         "VBI_DATA_DIR": str(data_dir),
@@ -109,8 +116,7 @@ def _start_api(data_dir: Path, key: str, port: int, max_upload: int) -> subproce
         "VBI_MAX_UPLOAD_BYTES": str(max_upload),
     }
     env.pop("VBI_DATABASE_URL", None)
-    cmd = [sys.executable, "-m", "uvicorn", "--factory", "app.main:create_app"]
-    cmd += ["--host", "127.0.0.1", "--port", str(port), "--log-level", "warning", "--no-access-log"]
+    cmd = [*api_argv("127.0.0.1", port, workers=workers, log_level="warning"), "--no-access-log"]
     # idle keep-alive connections wait for the other load processes' warm-up (uvicorn's default: 5 s)
     cmd += ["--timeout-keep-alive", "120"]
     proc = subprocess.Popen(cmd, env=env, cwd=Path(__file__).resolve().parent.parent)
@@ -120,7 +126,8 @@ def _start_api(data_dir: Path, key: str, port: int, max_upload: int) -> subproce
             raise RuntimeError(f"the API exited with {proc.returncode}")
         try:
             if httpx.get(f"http://127.0.0.1:{port}/healthz", timeout=1).status_code == 200:
-                return proc
+                if workers == 1 or len(_tree(proc.pid)) > workers:
+                    return proc
         except httpx.HTTPError:
             pass
         time.sleep(0.1)
@@ -128,10 +135,71 @@ def _start_api(data_dir: Path, key: str, port: int, max_upload: int) -> subproce
     raise RuntimeError("the API did not start within 60 s")
 
 
+def _tree(pid: int) -> list[int]:
+    """``pid`` and its descendants (uvicorn's supervisor and its worker processes)."""
+    out, todo = [], [pid]
+    while todo:
+        p = todo.pop()
+        out.append(p)
+        for task in Path(f"/proc/{p}/task").glob("*"):
+            try:
+                todo += [int(c) for c in (task / "children").read_text().split()]
+            except OSError:
+                pass
+    return out
+
+
 def _cpu_s(pid: int) -> float:
-    """User + system CPU seconds of ``pid`` so far."""
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    """User + system CPU seconds of ``pid`` and its descendants so far."""
+    total = 0.0
+    for p in _tree(pid):
+        try:
+            fields = Path(f"/proc/{p}/stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        total += (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    return total
+
+
+_UNIT_MS = {"us": 1e-3, "ms": 1.0, "s": 1e3, "m": 6e4}
+
+
+def _wrk_ms(text: str) -> float:
+    """A wrk duration such as ``812.40us``, ``3.21ms`` or ``1.02s``, in ms."""
+    m = re.fullmatch(r"([0-9.]+)(us|ms|s|m)", text.strip())
+    if m is None:
+        raise ValueError(f"not a wrk duration: {text!r}")
+    return float(m.group(1)) * _UNIT_MS[m.group(2)]
+
+
+def _wrk(url: str, key: str, clients: int, seconds: float, server_pid: int, etag: str | None) -> dict:
+    """One warm-up and one measured ``wrk`` run of ``clients`` connections; its latency numbers."""
+    cmd = ["wrk", "-t1", f"-c{clients}", "--latency", "-H", f"Authorization: Bearer {key}"]
+    if etag is not None:
+        cmd += ["-H", f"If-None-Match: {etag}"]
+    subprocess.run([*cmd, "-d2s", url], check=True, capture_output=True)
+    t0, s0 = time.perf_counter(), _cpu_s(server_pid)
+    out = subprocess.run([*cmd, f"-d{seconds:g}s", url], check=True, capture_output=True, text=True).stdout
+    wall, server_cpu = time.perf_counter() - t0, _cpu_s(server_pid) - s0
+    pct = dict(re.findall(r"^\s+(50|99)%\s+(\S+)$", out, re.M))
+    stats = re.search(r"^\s+Latency\s+(\S+)\s+(\S+)\s+(\S+)", out, re.M)
+    n = int(re.search(r"^\s+(\d+) requests in", out, re.M).group(1))
+    bad = re.search(r"Non-2xx or 3xx responses: (\d+)", out)
+    errors = re.search(r"Socket errors: (.*)$", out, re.M)
+    if bad or pct.keys() != {"50", "99"}:
+        raise RuntimeError(f"wrk: unexpected answers\n{out}")
+    return {
+        "n": n,
+        "p50": _wrk_ms(pct["50"]),
+        "p99": _wrk_ms(pct["99"]),
+        "max": _wrk_ms(stats.group(3)),
+        "mean": _wrk_ms(stats.group(1)),
+        "rps": float(re.search(r"Requests/sec:\s+([0-9.]+)", out).group(1)),
+        "server_cores": server_cpu / wall,
+        "client_cores": float("nan"),
+        "procs": "wrk",
+        "errors": errors.group(1) if errors else "",
+    }
 
 
 async def _clients(
@@ -253,68 +321,103 @@ class _RssSampler(threading.Thread):
         return self.max_rss
 
 
+def _stop(proc: subprocess.Popen) -> None:
+    proc.send_signal(signal.SIGTERM)
+    try:
+        proc.wait(timeout=20)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+
+
+def _etag(base: str, key: str, job_id: str) -> str:
+    r = httpx.get(f"{base}/api/v1/jobs/{job_id}", headers={"Authorization": f"Bearer {key}"})
+    r.raise_for_status()
+    return r.headers["etag"]
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--requests", type=int, default=3000, help="measured requests per level")
+    ap.add_argument("--load", choices=["wrk", "httpx"], default="wrk" if shutil.which("wrk") else "httpx")
+    ap.add_argument("--workers", type=int, nargs="+", default=[1, 2], help="API processes per run")
     ap.add_argument("--clients", type=int, nargs="+", default=[10, 100, 200])
-    ap.add_argument("--load-procs", type=int, default=4, help="load-generating processes")
-    ap.add_argument("--upload-mib", type=int, default=2048, help="size of the streamed upload, MiB")
+    ap.add_argument("--seconds", type=float, default=10.0, help="wrk: measured seconds per level")
+    ap.add_argument("--requests", type=int, default=3000, help="httpx: measured requests per level")
+    ap.add_argument("--load-procs", type=int, default=4, help="httpx: load-generating processes")
+    ap.add_argument("--upload-mib", type=int, default=2048, help="size of the streamed upload, MiB (0: none)")
     args = ap.parse_args(argv)
 
     cpus = os.cpu_count()
     key = "bench_" + secrets.token_urlsafe(24)
     size = args.upload_mib * MiB
+    rows = []
+    upload = None
     with tempfile.TemporaryDirectory(prefix="vbi-bench-api-") as tmp:
         data_dir = Path(tmp)
         job_id = _prepare(data_dir, key)
-        port = _free_port()
-        base = f"http://127.0.0.1:{port}"
-        proc = _start_api(data_dir, key, port, max_upload=size + MiB)
-        try:
-            rows = [
-                (n, _latency(base, key, job_id, n, args.requests, args.load_procs, proc.pid))
-                for n in args.clients
-            ]
-
-            before = _proc_status(proc.pid)
-            reset = _reset_peak(proc.pid)
-            start = _proc_status(proc.pid)
-            sampler = _RssSampler(proc.pid)
-            sampler.start()
-            resp, secs = asyncio.run(_upload(base, key, size))
-            sampled = sampler.stop()
-            after = _proc_status(proc.pid)
-            leftovers = [p for p in (data_dir / "files").rglob("*") if p.is_file()]
-        finally:
-            proc.send_signal(signal.SIGTERM)
+        for workers in args.workers:
+            port = _free_port()
+            base = f"http://127.0.0.1:{port}"
+            proc = _start_api(data_dir, key, port, max_upload=MiB, workers=workers)
             try:
-                proc.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                proc.kill()
+                tag = _etag(base, key, job_id)
+                for n in args.clients:
+                    for cond in (None, tag):
+                        if args.load == "wrk":
+                            url = f"{base}/api/v1/jobs/{job_id}"
+                            r = _wrk(url, key, n, args.seconds, proc.pid, cond)
+                        elif cond is None:
+                            r = _latency(base, key, job_id, n, args.requests, args.load_procs, proc.pid)
+                        else:
+                            continue
+                        rows.append((workers, n, 304 if cond else 200, r))
+            finally:
+                _stop(proc)
+        if size:
+            port = _free_port()
+            base = f"http://127.0.0.1:{port}"
+            proc = _start_api(data_dir, key, port, max_upload=size + MiB)
+            try:
+                before = _proc_status(proc.pid)
+                reset = _reset_peak(proc.pid)
+                start = _proc_status(proc.pid)
+                sampler = _RssSampler(proc.pid)
+                sampler.start()
+                resp, secs = asyncio.run(_upload(base, key, size))
+                sampled = sampler.stop()
+                after = _proc_status(proc.pid)
+                leftovers = [p for p in (data_dir / "files").rglob("*") if p.is_file()]
+                upload = (before, reset, start, resp, secs, sampled, after, leftovers)
+            finally:
+                _stop(proc)
 
     print(f"## API on loopback — `python bench/api.py` ({time.strftime('%Y-%m-%d')}, {cpus} CPUs)\n")
-    print(
-        "`GET /api/v1/jobs/{id}`, one uvicorn process, SQLite; closed-loop clients (each sends its next "
-        "request when the last one answered) on keep-alive httpx clients in load processes; CPU in cores "
-        f"(of {cpus}) during the measurement:\n"
+    how = (
+        "one `wrk -t1 -cN` run per row (closed loop: each connection sends its next request when the last "
+        f"one answered), {args.seconds:g} s after a 2 s warm-up"
+        if args.load == "wrk"
+        else "closed-loop keep-alive httpx clients in load processes"
     )
     print(
-        "| clients | load procs | requests | p50 ms | p99 ms | max ms | mean ms | req/s | API CPU | load CPU "
-        "| p99 target |"
+        f"`GET /api/v1/jobs/{{id}}` as `vbi api` serves it, SQLite; {how}. Answer 304: with the current "
+        f"ETag in `If-None-Match`. API CPU in cores (of {cpus}) during the measurement:\n"
     )
-    print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|")
-    for n, r in rows:
+    print("| API procs | clients | answer | requests | p50 ms | p99 ms | max ms | req/s | API CPU "
+          "| p99 target |")
+    print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|")
+    for workers, n, code, r in rows:
         target = ("met" if r["p99"] <= P99_TARGET_MS else "**missed**") if n == 100 else ""
         print(
-            f"| {n} | {r['procs']} | {r['n']} | {r['p50']:.1f} | {r['p99']:.1f} | {r['max']:.1f} "
-            f"| {r['mean']:.1f} | {r['rps']:.0f} | {r['server_cores']:.2f} | {r['client_cores']:.2f} "
-            f"| {target} |"
+            f"| {workers} | {n} | {code} | {r['n']} | {r['p50']:.1f} | {r['p99']:.1f} | {r['max']:.1f} "
+            f"| {r['rps']:.0f} | {r['server_cores']:.2f} | {target} |"
         )
+    if upload is None:
+        return 0
+    before, reset, start, resp, secs, sampled, after, leftovers = upload
     base_rss = start["VmRSS"] if reset else before["VmHWM"]
     growth_hwm = (after["VmHWM"] - base_rss) / 1e6
     growth_sampled = (sampled - start["VmRSS"]) / 1e6
     mem_ok = "met" if max(growth_hwm, growth_sampled) <= MEM_TARGET_MB else "**missed**"
-    print(f"\nUpload of {size / 2**30:.2f} GiB (raw body from a generator, 1 MiB chunks, not a video):\n")
+    print(f"\nUpload of {size / 2**30:.2f} GiB (one API process; raw body from a generator, 1 MiB chunks):\n")
     print("| answer | s | MB/s | RSS before MB | peak RSS MB | growth MB (VmHWM) | growth MB (sampled) |")
     print("|---|---:|---:|---:|---:|---:|---:|")
     print(

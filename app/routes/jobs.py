@@ -13,6 +13,7 @@ from fastapi import APIRouter, Header, Query, Request, Response
 from app import repositories as repo
 from app.deps import OrgDep, SessionDep, SettingsDep
 from app.models import Job
+from app.polling import etag_of, job_view_async, not_modified
 from app.problems import Problem, not_found, validation_problem
 from app.queue import enqueue_analysis
 from app.schemas import JobCreate, JobOut, PageOut
@@ -32,7 +33,7 @@ FILES = {
 
 
 def _etag(job: Job) -> str:
-    return f'W/"{job.id}.{job.revision}"'
+    return etag_of(job.id, job.revision)
 
 
 def _job_response(job: Job, status_code: int = 200, headers: dict[str, str] | None = None) -> Response:
@@ -129,14 +130,19 @@ def _job(session, org_id: str, job_id: str) -> Job:
 
 
 @router.get("/{job_id}", response_model=JobOut)
-def get_job(job_id: str, request: Request, org: OrgDep, session: SessionDep) -> Response:
-    """The job; ``304 Not Modified`` when ``If-None-Match`` carries its current ``ETag``."""
-    job = _job(session, org.id, job_id)
-    tag = _etag(job)
-    inm = request.headers.get("if-none-match", "")
-    if tag in [t.strip() for t in inm.split(",")] or inm.strip() == "*":
+async def get_job(job_id: str, request: Request, org: OrgDep) -> Response:
+    """The job; ``304 Not Modified`` when ``If-None-Match`` carries its current ``ETag``.
+
+    Successful polls by a remembered key are answered by :class:`app.polling.PollingFastPath` before
+    they get here, with the same view; this route answers the rest (and every error)."""
+    state = request.app.state
+    view = await job_view_async(state.engine, state.inline_reads, org.id, job_id)
+    if view is None:
+        raise not_found("Job", job_id)
+    tag, body = view
+    if not_modified(tag, request.headers.get("if-none-match", "")):
         return Response(status_code=304, headers={"ETag": tag})
-    return _job_response(job)
+    return Response(body, media_type="application/json", headers={"ETag": tag})
 
 
 @router.post("/{job_id}/cancel", status_code=202, response_model=JobOut)

@@ -45,7 +45,7 @@ from app import db as dbmod
 from app import keys
 from app import repositories as repo
 from app.main import create_app
-from app.models import Job, JobResult, Video
+from app.models import ApiKey, Job, JobResult, Video
 from app.settings import Settings
 from pipeline import synth
 
@@ -1030,3 +1030,107 @@ def test_unknown_routes_are_problems(api: Api) -> None:
     t = api.tenant()
     assert_problem(api.client.get("/api/v1/nothing-here", headers=t.auth), 404, "not-found")
     assert_problem(api.client.put("/api/v1/videos", headers=t.auth), 405, "method-not-allowed")
+
+
+# the polling fast path (app.polling) and the key cache (app.authcache)
+
+
+def _asgi_get(asgi: Any, url: str, headers: dict[str, str]) -> httpx.Response:
+    async def go() -> httpx.Response:
+        transport = httpx.ASGITransport(app=asgi)
+        async with httpx.AsyncClient(transport=transport, base_url="http://t") as c:
+            return await c.get(url, headers=headers)
+
+    return asyncio.run(go())
+
+
+def test_polling_fast_path_answers_successes_like_the_route(api: Api, clip: Clip) -> None:
+    """The layer answers a remembered key's successful polls itself, byte for byte what the FastAPI
+    route answers, and passes every other request (no key, unknown key, unknown or foreign job, other
+    paths, query strings) to the app."""
+    from app.polling import PollingFastPath
+    from app.schemas import JobOut
+
+    t, other = api.tenant(), api.tenant()
+    video = api.video(t, clip.data)
+    job_id = api.job(t, video["id"], clip.spec)["id"]
+    url = f"/api/v1/jobs/{job_id}"
+    passed: list[str] = []
+
+    async def downstream(scope: Any, receive: Any, send: Any) -> None:
+        passed.append(scope["path"])
+        await send({"type": "http.response.start", "status": 599, "headers": []})
+        await send({"type": "http.response.body", "body": b""})
+
+    layer = PollingFastPath(downstream, api.app.state)
+    api.app.state.auth_cache.clear()
+    assert _asgi_get(layer, url, t.auth).status_code == 599  # key not remembered yet
+    reference = api.client.get(url, headers=t.auth)  # through FastAPI: the key is remembered now
+    assert reference.status_code == 200
+    fast = _asgi_get(layer, url, t.auth)
+    assert fast.status_code == 200 and passed == [url]
+    assert fast.content == reference.content and fast.headers["etag"] == reference.headers["etag"]
+    assert fast.headers["content-type"] == reference.headers["content-type"] == "application/json"
+    with api.sessions() as s:  # the Core row serialises exactly like the ORM object
+        orm_body = JobOut.model_validate(repo.get_job(s, t.org_id, job_id)).model_dump_json().encode()
+    assert fast.content == orm_body
+    tag = fast.headers["etag"]
+    r304 = _asgi_get(layer, url, {**t.auth, "If-None-Match": f'"x", {tag}'})
+    assert r304.status_code == 304 and r304.content == b"" and r304.headers["etag"] == tag
+    assert _asgi_get(layer, url, {**t.auth, "If-None-Match": '"x"'}).status_code == 200
+    api.client.get("/api/v1/jobs", headers=other.auth)  # the other tenant's key remembered too
+    for path, headers in [
+        (url, {}),
+        (url, {"Authorization": "Bearer " + "x" * 40}),
+        (url, {"Authorization": "Basic " + t.key}),
+        (url, other.auth),  # another organisation's job: the route's 404
+        (f"/api/v1/jobs/{'0' * 32}", t.auth),
+        (f"{url}/result", t.auth),
+        (f"{url}?x=1", t.auth),
+    ]:
+        passed.clear()
+        assert _asgi_get(layer, path, headers).status_code == 599, path
+        assert passed == [path.split("?")[0]]
+    assert_problem(api.client.get(url, headers=other.auth), 404, "not-found")
+    assert_problem(api.client.get(url, headers={"Authorization": "Bearer " + "x" * 40}), 401)
+
+
+def test_revoked_key_is_refused_once_the_cache_forgets_it(make_api: Callable[..., Api], clip: Clip) -> None:
+    """A key revoked by another process works in this one for at most ``VBI_AUTH_CACHE_S``; with 0, not
+    at all."""
+    import time
+
+    for ttl in (0.0, 0.5):
+        api = make_api(auth_cache_s=ttl)
+        t = api.tenant()
+        job_id = api.job(t, api.video(t, clip.data)["id"], clip.spec)["id"]
+        url = f"/api/v1/jobs/{job_id}"
+        assert api.client.get(url, headers=t.auth).status_code == 200
+        with dbmod.session_scope(api.sessions) as s:
+            key_id = s.scalar(select(ApiKey.id).where(ApiKey.org_id == t.org_id))
+            assert keys.revoke_key(s, t.org_id, key_id)
+        if ttl:
+            time.sleep(ttl + 0.2)
+        for path in (url, "/api/v1/jobs", "/api/v1/videos"):
+            assert_problem(api.client.get(path, headers=t.auth), 401, "unauthorized")
+
+
+def test_auth_cache_expiry_capacity_and_forgetting() -> None:
+    import time
+
+    from app.authcache import AuthCache, Caller
+
+    off = AuthCache(0)
+    off.put("d", Caller("org", "k"))
+    assert off.get("d") is None
+    cache = AuthCache(60, max_entries=2)
+    for i in range(3):
+        cache.put(f"d{i}", Caller("org", f"k{i}"))
+    assert cache.get("d0") is None and cache.get("d1") == Caller("org", "k1") and cache.get("d2")
+    cache.forget_key("k1")
+    assert cache.get("d1") is None and cache.get("d2") == Caller("org", "k2")
+    short = AuthCache(0.05)
+    short.put("d", Caller("org", "k"))
+    assert short.get("d") is not None
+    time.sleep(0.1)
+    assert short.get("d") is None
