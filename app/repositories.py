@@ -208,18 +208,18 @@ def delete_video(session: Session, org_id: str, video_id: str) -> DeletedVideo |
     return DeletedVideo(id=video.id, org_id=video.org_id, storage_key=video.storage_key, job_ids=job_ids)
 
 
-def retention_candidates(session: Session, older_than: datetime, *, limit: int = 100) -> list[Video]:
+def retention_candidates(
+    session: Session, older_than: datetime, *, limit: int = 100, video_id: str | None = None
+) -> list[Video]:
     """Videos whose raw clip is still stored, whose last job (or upload, with no job) finished before
-    ``older_than``, and that have no queued or running job: their clip may be deleted."""
+    ``older_than``, and that have no queued or running job: their clip may be deleted. ``video_id``:
+    that video only."""
     active = select(Job.id).where(Job.video_id == Video.id, Job.status.in_(("queued", "running")))
     last = func.coalesce(Video.last_job_finished_at, Video.created_at)
-    stmt = (
-        select(Video)
-        .where(Video.raw_deleted_at.is_(None), last < older_than, ~active.exists())
-        .order_by(last)
-        .limit(limit)
-    )
-    return list(session.scalars(stmt))
+    stmt = select(Video).where(Video.raw_deleted_at.is_(None), last <= older_than, ~active.exists())
+    if video_id is not None:
+        stmt = stmt.where(Video.id == video_id)
+    return list(session.scalars(stmt.order_by(last).limit(limit)))
 
 
 def mark_raw_deleted(session: Session, video_id: str, *, now: datetime | None = None) -> bool:

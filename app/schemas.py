@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from datetime import datetime
+from datetime import datetime, timedelta
 from typing import Any
 
 from pydantic import BaseModel, ConfigDict
@@ -26,6 +26,20 @@ class VideoOut(BaseModel):
     rotation: int
     created_at: datetime
     raw_deleted_at: datetime | None = None
+    """When the retention policy deleted the raw clip (results are kept), or null."""
+    last_job_finished_at: datetime | None = None
+    raw_delete_after: datetime | None = None
+    """When the raw clip becomes due for deletion (``VBI_RETENTION_DAYS`` after its last job finished,
+    or after the upload with no job; later if a job is still queued or running), or null once deleted."""
+
+    @classmethod
+    def of(cls, video: Any, retention_days: int) -> VideoOut:
+        """The body of ``video`` (an ORM row) with its retention deadline."""
+        out = cls.model_validate(video)
+        if out.raw_deleted_at is None:
+            start = out.last_job_finished_at or out.created_at
+            out.raw_delete_after = start + timedelta(days=retention_days)
+        return out
 
 
 class JobOut(BaseModel):

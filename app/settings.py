@@ -51,7 +51,17 @@ class Settings(BaseSettings):
     )
     worker_max_memory_mb: int = Field(4096, gt=0, description="Celery worker_max_memory_per_child, MiB.")
     max_job_attempts: int = Field(3, ge=1, description="Claims of one job before it is failed for good.")
-    retention_days: int = Field(30, ge=0, description="Days a raw upload is kept after its last job.")
+    retention_days: int = Field(
+        30, ge=0, description="Days a raw upload is kept after its last job finished (0: right after it)."
+    )
+    retention_sweep_s: float = Field(
+        3600.0, gt=0, description="Interval of the worker's periodic purge of expired raw uploads, s."
+    )
+    annotate_video: bool = Field(True, description="Make the annotated MP4 of each successful job.")
+    annotated_max_width_px: int = Field(1280, ge=64, description="Width limit of the annotated MP4, px.")
+    privacy_every_s: float = Field(
+        0.2, gt=0, description="Video time between two people/face detections in the annotated MP4, s."
+    )
     auth_cache_s: float = Field(
         5.0, ge=0, description="Seconds an API process remembers a key that authenticated (0: off)."
     )

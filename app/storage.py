@@ -92,6 +92,10 @@ def job_prefix(org_id: str, job_id: str) -> str:
     return f"{org_prefix(org_id)}jobs/{_check_id('job id', job_id)}/"
 
 
+ANNOTATED_VIDEO = "annotated.mp4"
+"""The worker's annotated MP4 of a job, under the job's prefix (too large for the database)."""
+
+
 def job_key(org_id: str, job_id: str, filename: str) -> str:
     """``orgs/{org}/jobs/{uuid}/{filename}``; ``filename`` is a server-chosen single segment."""
     if not isinstance(filename, str) or "/" in filename:

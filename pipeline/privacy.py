@@ -30,6 +30,7 @@ passes ≈ 1.3 s (``face_scale_factor=1.2`` or a smaller ``face_height_px`` trad
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from pathlib import Path
 
 import cv2
@@ -260,3 +261,71 @@ class Redactor:
         return out
 
     __call__ = redact
+
+
+class RegionSchedule:
+    """Regions to blur in every frame of a clip, from detections on every ``stride``-th frame.
+
+    Frame ``k`` between two detection frames ``a ≤ k ≤ b`` gets the regions of both, and, for each pair
+    of one region of ``a`` and one of ``b`` that overlap once grown by ``reach_frac`` of their size, their
+    bounding box: a person walking between two detections stays covered along the way (the error is on
+    the side of blurring more). Frames after the last detection frame get its regions.
+    """
+
+    def __init__(self, detections: dict[int, list[Box]], frame_hw: tuple[int, int], reach_frac: float = 1.0):
+        if not detections:
+            raise ValueError("RegionSchedule needs at least one detection frame")
+        self.frames = np.array(sorted(detections))
+        self.detections = detections
+        self.frame_hw = frame_hw
+        self.reach_frac = float(reach_frac)
+        self._cache: dict[tuple[int, int], list[Box]] = {}
+
+    def _between(self, a: int, b: int) -> list[Box]:
+        key = (a, b)
+        if key not in self._cache:
+            ra, rb = self.detections[a], self.detections[b]
+            boxes = list(ra) + list(rb)
+            for p in ra:
+                for q in rb:
+                    gp = pad_and_clamp(p, self.reach_frac / 2, self.frame_hw)
+                    gq = pad_and_clamp(q, self.reach_frac / 2, self.frame_hw)
+                    if _overlap(gp, gq):
+                        x0, y0 = min(p[0], q[0]), min(p[1], q[1])
+                        x1, y1 = max(p[0] + p[2], q[0] + q[2]), max(p[1] + p[3], q[1] + q[3])
+                        boxes.append((x0, y0, x1 - x0, y1 - y0))
+            self._cache[key] = merge_boxes(boxes)
+        return self._cache[key]
+
+    def at(self, k: int) -> list[Box]:
+        """The regions of frame ``k`` (frame px, (x, y, w, h))."""
+        i = int(np.searchsorted(self.frames, k, side="right")) - 1
+        if i < 0:
+            return list(self.detections[int(self.frames[0])])
+        a = int(self.frames[i])
+        if a == k or i + 1 >= len(self.frames):
+            return list(self.detections[a])
+        return self._between(a, int(self.frames[i + 1]))
+
+
+def _overlap(a: Box, b: Box) -> bool:
+    return a[0] < b[0] + b[2] and b[0] < a[0] + a[2] and a[1] < b[1] + b[3] and b[1] < a[1] + a[3]
+
+
+def detect_every(
+    frames: Iterable[tuple[int, np.ndarray]], redactor: Redactor, stride: int
+) -> dict[int, list[Box]]:
+    """Regions of every ``stride``-th frame of ``(index, bgr)`` pairs, and of the last one."""
+    if stride < 1:
+        raise ValueError(f"stride must be >= 1, got {stride}")
+    out: dict[int, list[Box]] = {}
+    last: tuple[int, np.ndarray] | None = None
+    for k, bgr in frames:
+        if k % stride == 0:
+            out[k] = redactor.regions(bgr)
+            last = None
+        else:
+            last = (k, bgr)
+    if last is not None:
+        out[last[0]] = redactor.regions(last[1])
+    return out

@@ -7,7 +7,8 @@ an unacknowledged message only after a visibility timeout longer than the hard t
 process is replaced when it grows past the memory limit. The database row, not the broker, is the
 source of truth: a redelivered message finds its job already claimed and does nothing
 (``workers.tasks``), and ``vbi.requeue_lost`` (every ``requeue_sweep_s``, from the beat) finds jobs whose
-message or worker was lost.
+message or worker was lost; ``vbi.purge_raw`` (every ``retention_sweep_s``) deletes the raw uploads
+whose retention ran out (``app.retention``).
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from app.settings import Settings, get_settings
 
 ANALYZE_TASK = "vbi.analyze"
 REQUEUE_TASK = "vbi.requeue_lost"
+PURGE_TASK = "vbi.purge_raw"
 QUEUE = "vbi"
 
 
@@ -45,7 +47,12 @@ def make_celery(settings: Settings | None = None) -> Celery:
                 "task": REQUEUE_TASK,
                 "schedule": s.requeue_sweep_s,
                 "options": {"expires": s.requeue_sweep_s},
-            }
+            },
+            "purge-expired-raw-uploads": {
+                "task": PURGE_TASK,
+                "schedule": s.retention_sweep_s,
+                "options": {"expires": s.retention_sweep_s},
+            },
         },
     )
     return app

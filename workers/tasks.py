@@ -1,9 +1,13 @@
-"""The workers' tasks: run one analysis job; find jobs whose message or worker was lost.
+"""The workers' tasks: run one analysis job; find jobs whose message or worker was lost; purge expired
+raw uploads.
 
 ``vbi.analyze(job_id)``: claim the row (one conditional UPDATE: only a queued job becomes running, so a
 redelivered or duplicate message does nothing), run ``pipeline.analyze`` with progress written to the
-row (throttled) and cancellation read from it (throttled), store the result files in the database and
-finish the row: succeeded, failed (with a problem object) or cancelled.
+row (throttled) and cancellation read from it (throttled), make the annotated MP4 (stage ``annotate``,
+``VBI_ANNOTATE_VIDEO``) into the job's storage, store the result files in the database and finish the
+row: succeeded, failed (with a problem object) or cancelled. With ``VBI_RETENTION_DAYS=0`` the clip is
+purged as soon as its last job finished. ``vbi.purge_raw`` (every ``retention_sweep_s``, from the beat):
+:func:`app.retention.purge_expired`.
 """
 
 from __future__ import annotations
@@ -13,20 +17,24 @@ import tempfile
 import time
 from datetime import timedelta
 from functools import lru_cache
+from pathlib import Path
 from typing import Any
 
 from celery.exceptions import SoftTimeLimitExceeded
 
 from app import repositories as repo
 from app.db import make_engine, make_sessionmaker, session_scope
+from app.frames import redactor
 from app.models import utcnow
 from app.queue import enqueue_analysis
+from app.retention import purge_expired
 from app.settings import get_settings
-from app.storage import LocalStorage, video_key
+from app.storage import ANNOTATED_VIDEO, LocalStorage, job_key, video_key
 from pipeline.analysis import analyze
+from pipeline.annotate import overlay_from_result, write_annotated
 from pipeline.errors import Cancelled, InputError
-from pipeline.results import write_result
-from workers.celery_app import ANALYZE_TASK, REQUEUE_TASK, celery_app
+from pipeline.results import Result, write_result
+from workers.celery_app import ANALYZE_TASK, PURGE_TASK, REQUEUE_TASK, celery_app
 
 log = logging.getLogger("vbi.worker")
 
@@ -86,20 +94,36 @@ def analyze_job(self: Any, job_id: str) -> str:
             return "skipped"
         job, video = found
         spec, attempt = dict(job.spec), job.attempts
-        clip = LocalStorage(settings.storage_dir).local_path(video_key(video.org_id, video.id))
+        org_id, video_id, raw_deleted = video.org_id, video.id, video.raw_deleted_at is not None
+    storage = LocalStorage(settings.storage_dir)
+    clip = storage.local_path(video_key(org_id, video_id))
 
     channel = _JobChannel(job_id, attempt)
     status, error = "failed", None
     try:
-        result = analyze(clip, spec, on_progress=channel.progress, should_cancel=channel.should_cancel)
-        with tempfile.TemporaryDirectory(prefix=f"vbi-job-{job_id}-") as tmp:
-            write_result(result, tmp)
-            with session_scope(_db()) as session:
-                repo.store_result_dir(session, job_id, tmp)
-                if repo.finish(session, job_id, "succeeded", attempt=attempt):
-                    return "succeeded"
-                session.rollback()  # the job was requeued or cancelled meanwhile: keep nothing
-                return "superseded"
+        if raw_deleted or not clip.is_file():
+            error = _problem(
+                "clip-deleted", "Clip deleted", "the raw clip was deleted by the retention policy", 410
+            )
+        else:
+            result = analyze(clip, spec, on_progress=channel.progress, should_cancel=channel.should_cancel)
+            annotated = None
+            if settings.annotate_video:
+                annotated = _annotate(clip, result, storage, org_id, job_id, channel)
+            with tempfile.TemporaryDirectory(prefix=f"vbi-job-{job_id}-") as tmp:
+                write_result(result, tmp)
+                with session_scope(_db()) as session:
+                    repo.store_result_dir(session, job_id, tmp)
+                    if repo.finish(session, job_id, "succeeded", attempt=attempt):
+                        status = "succeeded"
+                    else:
+                        session.rollback()  # the job was requeued or cancelled meanwhile: keep nothing
+                        status = "superseded"
+            if status == "superseded" and annotated is not None:
+                storage.delete(annotated)
+            if status == "succeeded":
+                _purge_if_due(storage, video_id)
+            return status
     except Cancelled:
         status = "cancelled"
     except InputError as err:
@@ -115,8 +139,53 @@ def analyze_job(self: Any, job_id: str) -> str:
         log.exception("job %s failed", job_id)
         error = _problem("internal-error", "The analysis failed", f"{type(err).__name__}: {err}", 500)
     with session_scope(_db()) as session:
-        repo.finish(session, job_id, status, error, attempt=attempt)
+        finished = repo.finish(session, job_id, status, error, attempt=attempt)
+    if finished:
+        _purge_if_due(storage, video_id)
     return status
+
+
+def _annotate(
+    clip: Path, result: Result, storage: LocalStorage, org_id: str, job_id: str, channel: _JobChannel
+) -> str | None:
+    """Write the annotated MP4 into the job's storage; its key, or None when it could not be made (the
+    job still succeeds: its measurements do not depend on it; the reason is logged)."""
+    settings = get_settings()
+    key = job_key(org_id, job_id, ANNOTATED_VIDEO)
+    path = storage.local_path(key)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        write_annotated(
+            clip,
+            overlay_from_result(result),
+            path,
+            redactor(str(settings.privacy_model) if settings.privacy_model else None),
+            privacy_every_s=settings.privacy_every_s,
+            max_width_px=settings.annotated_max_width_px,
+            on_progress=lambda f: channel.progress("annotate", f),
+            should_cancel=channel.should_cancel,
+        )
+    except Cancelled:
+        raise
+    except Exception:
+        log.exception("job %s: the annotated video could not be made", job_id)
+        storage.delete(key)
+        return None
+    return key
+
+
+def _purge_if_due(storage: LocalStorage, video_id: str) -> None:
+    """With ``VBI_RETENTION_DAYS=0``: delete the clip now if no other job of it is queued or running."""
+    days = get_settings().retention_days
+    if days == 0:
+        purge_expired(_db(), storage, days, video_id=video_id)
+
+
+@celery_app.task(name=PURGE_TASK)
+def purge_raw() -> int:
+    """Delete the raw uploads whose retention ran out (:func:`app.retention.purge_expired`)."""
+    s = get_settings()
+    return len(purge_expired(_db(), LocalStorage(s.storage_dir), s.retention_days))
 
 
 @celery_app.task(name=REQUEUE_TASK)

@@ -9,14 +9,16 @@ from typing import Annotated
 
 import numpy as np
 from fastapi import APIRouter, Header, Query, Request, Response
+from fastapi.responses import FileResponse
 
 from app import repositories as repo
-from app.deps import OrgDep, SessionDep, SettingsDep
+from app.deps import OrgDep, SessionDep, SettingsDep, StorageDep
 from app.models import Job
 from app.polling import etag_of, job_view_async, not_modified
 from app.problems import Problem, not_found, validation_problem
 from app.queue import enqueue_analysis
 from app.schemas import JobCreate, JobOut, PageOut
+from app.storage import ANNOTATED_VIDEO, job_key
 from pipeline.errors import SpecError
 from pipeline.spec import check_against_video, parse_spec
 from pipeline.video import VideoInfo
@@ -188,6 +190,30 @@ def _json_array(a: np.ndarray) -> list:
     if np.issubdtype(a.dtype, np.floating):
         out[~np.isfinite(a)] = None
     return out.tolist()
+
+
+@router.get(
+    "/{job_id}/annotated.mp4", response_class=FileResponse, responses={200: {"content": {"video/mp4": {}}}}
+)
+def get_annotated(job_id: str, org: OrgDep, session: SessionDep, storage: StorageDep) -> FileResponse:
+    """The annotated H.264 MP4 of a succeeded job (an extension of CONTRACT §4): the clip with its tracked
+    points, resets, wheel boxes and vehicle position drawn, people and faces blurred. Byte ranges are
+    served (browsers seek with them)."""
+    _finished_result(session, org.id, job_id)
+    key = job_key(org.id, job_id, ANNOTATED_VIDEO)
+    if not storage.exists(key):
+        raise Problem(
+            404,
+            "not-found",
+            "No annotated video",
+            "this job has no annotated video (VBI_ANNOTATE_VIDEO was off, or making it failed)",
+        )
+    return FileResponse(
+        storage.local_path(key),  # a local backend; an object store would redirect to a signed URL
+        media_type="video/mp4",
+        filename=f"{job_id}-{ANNOTATED_VIDEO}",
+        content_disposition_type="inline",
+    )
 
 
 @router.get("/{job_id}/{filename}", response_class=Response)

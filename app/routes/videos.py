@@ -111,7 +111,7 @@ async def upload_video(
             session.rollback()
             storage.delete(key)
             raise
-        return VideoOut.model_validate(video)
+        return VideoOut.of(video, settings.retention_days)
     finally:
         if form is not None:
             await form.close()
@@ -121,12 +121,13 @@ async def upload_video(
 def list_videos(
     org: OrgDep,
     session: SessionDep,
+    settings: SettingsDep,
     limit: Annotated[int, Query(ge=1, le=200)] = 50,
     offset: Annotated[int, Query(ge=0)] = 0,
 ) -> PageOut:
     page = repo.list_videos(session, org.id, limit=limit, offset=offset)
     return PageOut(
-        items=[VideoOut.model_validate(v) for v in page.items],
+        items=[VideoOut.of(v, settings.retention_days) for v in page.items],
         total=page.total,
         limit=page.limit,
         offset=page.offset,
@@ -135,11 +136,11 @@ def list_videos(
 
 
 @router.get("/{video_id}", response_model=VideoOut)
-def get_video(video_id: str, org: OrgDep, session: SessionDep) -> VideoOut:
+def get_video(video_id: str, org: OrgDep, session: SessionDep, settings: SettingsDep) -> VideoOut:
     video = repo.get_video(session, org.id, video_id)
     if video is None:
         raise not_found("Video", video_id)
-    return VideoOut.model_validate(video)
+    return VideoOut.of(video, settings.retention_days)
 
 
 @router.delete("/{video_id}", status_code=204)

@@ -47,6 +47,7 @@ from app import repositories as repo
 from app.main import create_app
 from app.models import ApiKey, Job, JobResult, Video
 from app.settings import Settings
+from app.storage import ANNOTATED_VIDEO, LocalStorage, job_key
 from pipeline import synth
 
 BROKER_URL = os.environ.get("VBI_TEST_REDIS_URL", "redis://127.0.0.1:6379/12")
@@ -396,6 +397,8 @@ def world(api: Api, clip: Clip) -> dict[str, Any]:
     video = api.video(a, clip.data)
     job = api.job(a, video["id"], clip.spec)
     api.finish(job["id"], clip.full_result_dir)
+    annotated = job_key(a.org_id, job["id"], ANNOTATED_VIDEO)  # what a worker leaves in storage
+    LocalStorage(api.settings.storage_dir).put_bytes(annotated, clip.data)
     return {"a": a, "b": b, "video": video, "job": job}
 
 
@@ -1134,3 +1137,39 @@ def test_auth_cache_expiry_capacity_and_forgetting() -> None:
     assert short.get("d") is not None
     time.sleep(0.1)
     assert short.get("d") is None
+
+
+def test_annotated_video_is_served_with_byte_ranges(api: Api, world: dict[str, Any], clip: Clip) -> None:
+    a, job_id = world["a"], world["job"]["id"]
+    url = f"/api/v1/jobs/{job_id}/annotated.mp4"
+    whole = api.client.get(url, headers=a.auth)
+    assert whole.status_code == 200 and whole.content == clip.data
+    assert whole.headers["content-type"] == "video/mp4" and whole.headers["accept-ranges"] == "bytes"
+    assert whole.headers["content-disposition"].startswith("inline")
+    part = api.client.get(url, headers={**a.auth, "Range": "bytes=10-109"})
+    assert part.status_code == 206 and part.content == clip.data[10:110]
+    assert part.headers["content-range"] == f"bytes 10-109/{len(clip.data)}"
+    # a job without one (annotation off or failed): 404 with a reason; a job not finished: 409
+    other = api.job(a, world["video"]["id"], {**clip.spec, "frame": 1})
+    other_url = f"/api/v1/jobs/{other['id']}/annotated.mp4"
+    assert_problem(api.client.get(other_url, headers=a.auth), 409, "not-ready")
+    api.finish(other["id"], clip.full_result_dir)
+    doc = assert_problem(api.client.get(other_url, headers=a.auth), 404)
+    assert "annotated video" in doc["detail"]
+
+
+def test_videos_say_when_their_clip_will_be_deleted(make_api: Callable[..., Api], clip: Clip) -> None:
+    from datetime import datetime, timedelta
+
+    api = make_api(retention_days=7)
+    t = api.tenant()
+    video = api.video(t, clip.data)
+    created = datetime.fromisoformat(video["created_at"])
+    assert datetime.fromisoformat(video["raw_delete_after"]) == created + timedelta(days=7)
+    job = api.job(t, video["id"], clip.spec)
+    api.finish(job["id"], clip.full_result_dir)
+    got = api.client.get(f"/api/v1/videos/{video['id']}", headers=t.auth).json()
+    finished = datetime.fromisoformat(got["last_job_finished_at"])
+    assert datetime.fromisoformat(got["raw_delete_after"]) == finished + timedelta(days=7)
+    listed = api.client.get("/api/v1/videos", headers=t.auth).json()["items"][0]
+    assert listed["raw_delete_after"] == got["raw_delete_after"]
