@@ -226,3 +226,47 @@ def test_vbi_serve(tmp_path: Path, static_clip: Path, cli_result, procs: list[h.
         _check_finished(p2.job, video["id"])
         assert c.get(f"/api/v1/jobs/{again['id']}/displacement.csv").content == first["displacement.csv"]
     _sigterm_and_check_nothing_left(serve2)
+
+
+# --- the annotated video and retention ---------------------------------------------------------------
+
+
+def test_annotated_video_and_immediate_retention(embedded_stack: h.Stack, static_clip: Path, tmp_path: Path):
+    """With ``VBI_RETENTION_DAYS=0`` the worker makes the annotated MP4 (H.264, every frame, served with
+    byte ranges), then deletes the raw clip: the video says so, its frames answer 410, a new job on it
+    is refused (410), and the results and the annotated video stay."""
+    from pipeline.video import probe
+
+    stack = embedded_stack
+    stack.upgrade()
+    worker = stack.start_worker(VBI_RETENTION_DAYS=0)
+    api = stack.start_api(VBI_RETENTION_DAYS=0)
+    stack.wait_api_ready(api)
+    stack.wait_worker_ready(worker)
+    with stack.client() as c:
+        video = h.upload_raw(c, static_clip / "clip.mp4")
+        assert video["raw_deleted_at"] is None and video["raw_delete_after"], video
+        assert c.get(f"/api/v1/videos/{video['id']}/frames/0.jpg").status_code == 200  # cached, redacted
+        job = h.create_job(c, video["id"], _spec(static_clip))
+        (p,) = h.poll_jobs(c, [job["id"]], h.succeeded, 120, stack.logs)
+        _check_finished(p.job, video["id"])
+        r = c.get(f"/api/v1/jobs/{job['id']}/annotated.mp4")
+        assert r.status_code == 200 and r.headers["content-type"] == "video/mp4", r.text[:300]
+        (tmp_path / "annotated.mp4").write_bytes(r.content)
+        info = probe(tmp_path / "annotated.mp4")
+        assert info.codec == "h264" and info.frames == video["frames"] and info.width == 640, info
+        part = c.get(f"/api/v1/jobs/{job['id']}/annotated.mp4", headers={"Range": "bytes=0-99"})
+        assert part.status_code == 206 and part.content == r.content[:100]
+
+        deadline = time.monotonic() + 30  # the purge runs right after the job finished
+        while (got := c.get(f"/api/v1/videos/{video['id']}").json())["raw_deleted_at"] is None:
+            assert time.monotonic() < deadline, stack.logs()
+            time.sleep(0.2)
+        assert got["raw_delete_after"] is None
+        assert not any(stack.data_dir.rglob(f"videos/{video['id']}*")), "the raw clip is still stored"
+        h.assert_problem(c.get(f"/api/v1/videos/{video['id']}/frames/1.jpg"), 410, "clip-deleted")
+        refused = c.post("/api/v1/jobs", json={"video_id": video["id"], "spec": _spec(static_clip)})
+        h.assert_problem(refused, 410, "clip-deleted")
+        assert c.get(f"/api/v1/jobs/{job['id']}/displacement.csv").status_code == 200
+        assert c.get(f"/api/v1/jobs/{job['id']}/annotated.mp4").status_code == 200
+    assert h.iter_lines([worker], r"retention: deleted the raw clip of video " + video["id"]), worker.tail()
