@@ -91,6 +91,9 @@ class CameraMotion:
     jerks : number of sudden jerks (smooth rotation steps of ``jerk_duration_s``, alternating in sign).
     jerk_rot_mrad : range of the jerks' amplitudes, mrad.
     jerk_duration_s : duration of each jerk (raised-cosine step), s.
+    dolly_mm : the camera walks this far toward the bridge along its base optical axis over the clip
+        (raised-cosine ramp from 0 at t = 0 to the full distance at ``duration_s``), mm; the image scale
+        grows by about ``distance_mm / (distance_mm − dolly_mm)``. 0 (default) for none.
     """
 
     drift_rot_mrad: float = 0.0
@@ -104,6 +107,7 @@ class CameraMotion:
     jerks: int = 0
     jerk_rot_mrad: tuple[float, float] = (6.0, 9.0)
     jerk_duration_s: float = 0.03
+    dolly_mm: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -172,6 +176,8 @@ class SynthConfig:
             raise InputError(f"drop_prob must be in [0, 0.5), got {self.drop_prob}")
         if not 500 <= self.distance_mm <= 50000:
             raise InputError(f"distance_mm must be in [500, 50000], got {self.distance_mm}")
+        if not abs(self.motion.dolly_mm) <= 0.8 * self.distance_mm:
+            raise InputError(f"motion.dolly_mm must be within ±0.8·distance_mm, got {self.motion.dolly_mm}")
         if max(abs(self.yaw_deg), abs(self.pitch_deg), abs(self.roll_deg)) > 30:
             raise InputError("yaw_deg, pitch_deg and roll_deg must be within ±30°")
         if self.noise_sigma < 0:
@@ -405,6 +411,9 @@ class Scene:
         mot = self.motion(self.times_s)
         self.R = np.stack([cv2.Rodrigues(m[:3])[0] @ self.R0 for m in mot])
         Cs = self.C0[None] + mot[:, 3:]
+        if self.config.motion.dolly_mm:
+            ramp = 0.5 - 0.5 * np.cos(np.pi * np.clip(self.times_s / self.config.duration_s, 0.0, 1.0))
+            Cs = Cs + (ramp * self.config.motion.dolly_mm)[:, None] * self.R0[2][None]
         self.t = -np.einsum("kij,kj->ki", self.R, Cs)
         self.H_plane = np.einsum(
             "ij,kjl->kil", self.K, np.concatenate([self.R[:, :, :2], self.t[:, :, None]], axis=2)
