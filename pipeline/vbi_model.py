@@ -366,3 +366,139 @@ def simulate_crossing(
         y = sol.y[:, -1]
     ts.append(np.array([t_end_s]))
     return Crossing(bridge, vehicle, float(t_end_s), int(seed), OdeSolution(np.concatenate(ts), interpolants))
+
+
+# ----------------------------------------------------------------------------------------------
+# Expected frequencies (Yang, Cheng & Chang 2013; ALGORITHMS §6)
+
+
+def coupled_frequencies_hz(
+    f_bridge_hz: float | np.ndarray,
+    f_vehicle_hz: float | np.ndarray,
+    mu: float | np.ndarray,
+    phi2: float | np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The two frequencies (Hz) of a sprung mass on one bridge mode, frozen at its position.
+
+    ``mu`` = sprung mass / total span mass (the mode's modal mass is half the span's), ``phi2`` = φ² of
+    the mode at the mass (for several identical axles, Σ_j φ_j² with ``mu`` per axle). Roots of
+    ω⁴ − [ω_b² + ω_v²(1 + 2μφ²)]ω² + ω_b²ω_v² = 0. Returns ``(bridge, vehicle)`` branches: the bridge
+    branch is the root that equals f_bridge at φ = 0 (the larger root when f_vehicle < f_bridge, the
+    smaller otherwise; at f_vehicle = f_bridge the larger). Broadcasts; NaN in gives NaN out.
+    """
+    wb2 = (2 * np.pi * np.asarray(f_bridge_hz, dtype=float)) ** 2
+    wv2 = (2 * np.pi * np.asarray(f_vehicle_hz, dtype=float)) ** 2
+    a = wb2 + wv2 * (1.0 + 2.0 * np.asarray(mu, dtype=float) * np.asarray(phi2, dtype=float))
+    # (a² − 4 wb² wv²) written as a difference of non-negative terms that cannot cancel badly
+    disc = np.sqrt(np.maximum((wb2 - wv2) ** 2 + (a - wb2 - wv2) * (a + wb2 + wv2), 0.0))
+    hi = 0.5 * (a + disc)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        lo = np.where(hi > 0, wb2 * wv2 / hi, np.where(np.isnan(hi), np.nan, 0.0))  # ω₋²ω₊² = ω_b²ω_v²
+    upper, lower = np.sqrt(hi) / (2 * np.pi), np.sqrt(lo) / (2 * np.pi)
+    bridge_is_upper = np.asarray(f_vehicle_hz) <= np.asarray(f_bridge_hz)
+    return np.where(bridge_is_upper, upper, lower), np.where(bridge_is_upper, lower, upper)
+
+
+def mode_shapes_at(x_mm: np.ndarray, span_mm: float, modes: int, span_start_mm: float = 0.0) -> np.ndarray:
+    """φ_n(x) = sin(nπ(x − x₀)/L) for n = 1..modes, 0 off the span, NaN where x is NaN;
+    shape ``x.shape + (modes,)``."""
+    x = np.asarray(x_mm, dtype=float)[..., None] - span_start_mm
+    n = np.arange(1, modes + 1)
+    phi = np.sin(np.pi * n * x / span_mm)
+    return np.where((x >= 0) & (x <= span_mm), phi, np.where(np.isnan(x), np.nan, 0.0))
+
+
+def expected_frequencies_hz(
+    x_mm: np.ndarray,
+    span_mm: float,
+    bridge_freqs_hz: Sequence[float],
+    vehicle_freq_hz: float,
+    mass_ratio: float,
+    span_start_mm: float = 0.0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Bridge and vehicle frequencies (Hz) of each mode over time, for given vehicle positions.
+
+    ``x_mm``: shape (T,) for one sprung mass (the vehicle's position along X, world mm), or (T, J) for J
+    identical axles (each axle's position); NaN where the vehicle is not located (the output is NaN
+    there). ``mass_ratio`` = vehicle mass / span mass; with J axles each carries ``mass_ratio/J`` and φ²
+    becomes Σ_j φ_j². Each mode n is its own 2-DOF problem (:func:`coupled_frequencies_hz`); off the span
+    φ = 0 and the frequencies are the uncoupled ones. Returns ``(bridge, vehicle)``, each shape (modes, T):
+    row n is mode n's bridge branch, and the vehicle branch of mode n's 2-DOF problem.
+    """
+    x = np.asarray(x_mm, dtype=float)
+    if x.ndim == 1:
+        x = x[:, None]
+    if x.ndim != 2:
+        raise InputError(f"vehicle positions must be (T,) or (T, axles), got shape {np.shape(x_mm)}")
+    fb = np.asarray(bridge_freqs_hz, dtype=float)
+    phi = mode_shapes_at(x, span_mm, fb.size, span_start_mm)  # (T, J, modes)
+    phi2 = np.sum(phi**2, axis=1)  # NaN if any axle is unlocated
+    mu = float(mass_ratio) / x.shape[1]
+    b, v = coupled_frequencies_hz(fb[None, :], float(vehicle_freq_hz), mu, phi2)
+    return b.T, v.T
+
+
+def constant_speed_positions_mm(
+    t_s: np.ndarray, speed_mm_s: float, entry_s: float, span_start_mm: float = 0.0
+) -> np.ndarray:
+    """The vehicle's position (mm) on a constant-speed crossing: x₀ + v·(t − entry_s), so the vehicle
+    (its midpoint) is at the span's first support at ``entry_s`` (s)."""
+    return span_start_mm + speed_mm_s * (np.asarray(t_s, dtype=float) - entry_s)
+
+
+def frozen_eigenfrequencies_hz(
+    bridge_freqs_hz: Sequence[float],
+    vehicle_freq_hz: float,
+    mass_ratio: float,
+    phi: np.ndarray,
+) -> np.ndarray:
+    """All natural frequencies (Hz, ascending) of the frozen multi-mode model: ``modes`` bridge modes
+    (modal mass m_b/2 each) and J identical sprung masses (``mass_ratio/J`` of m_b each) with mode
+    shapes ``phi`` (J, modes) at the axles, by ``scipy.linalg.eigh(K, M)`` (the reference for the closed
+    form; ALGORITHMS §6 reports ≤ 0.3 % between them for 5 modes)."""
+    from scipy.linalg import eigh
+
+    fb = np.asarray(bridge_freqs_hz, dtype=float)
+    phi = np.atleast_2d(np.asarray(phi, dtype=float))
+    J, N = phi.shape
+    mb = 1.0
+    m = mass_ratio * mb / J
+    k = m * (2 * np.pi * vehicle_freq_hz) ** 2
+    Mb = 0.5 * mb
+    K = np.zeros((N + J, N + J))
+    K[:N, :N] = np.diag(Mb * (2 * np.pi * fb) ** 2) + k * phi.T @ phi
+    K[:N, N:] = -k * phi.T
+    K[N:, :N] = -k * phi
+    K[N:, N:] = k * np.eye(J)
+    Mm = np.diag(np.concatenate([np.full(N, Mb), np.full(J, m)]))
+    w2 = eigh(K, Mm, eigvals_only=True)
+    return np.sqrt(np.maximum(w2, 0.0)) / (2 * np.pi)
+
+
+def model_bridge_hz(model, t_s: np.ndarray, x_mm: np.ndarray | None = None) -> np.ndarray:
+    """``model_hz`` of CONTRACT §3: the bridge branch of each mode of ``model.bridge_freqs_hz`` (Hz),
+    shape (modes, T), at times ``t_s`` (s).
+
+    ``model`` has the fields of the spec's ``vbi_model`` (span_mm, span_start_mm, bridge_freqs_hz,
+    vehicle_freq_hz, mass_ratio, speed_mm_s, entry_s). ``x_mm``: measured vehicle positions per sample
+    (T,), or per axle (T, J), world mm, NaN where the vehicle is not located; there (or when ``x_mm`` is
+    None) the constant-speed crossing of ``speed_mm_s`` and ``entry_s`` is used (one mass at the
+    vehicle's midpoint), and NaN remains where neither is known.
+    """
+    t = np.asarray(t_s, dtype=float)
+    span, x0 = float(model.span_mm), float(getattr(model, "span_start_mm", 0.0) or 0.0)
+    fb, fv, mr = list(model.bridge_freqs_hz), float(model.vehicle_freq_hz), float(model.mass_ratio)
+    speed = getattr(model, "speed_mm_s", None)
+    if speed is not None:
+        x_const = constant_speed_positions_mm(t, float(speed), float(model.entry_s or 0.0), x0)
+        out = expected_frequencies_hz(x_const, span, fb, fv, mr, x0)[0]
+    else:
+        out = np.full((len(fb), t.size), np.nan)
+    if x_mm is not None:
+        x = np.asarray(x_mm, dtype=float)
+        if x.shape[0] != t.size:
+            raise InputError(f"vehicle positions: {x.shape[0]} samples for {t.size} times")
+        measured = expected_frequencies_hz(x, span, fb, fv, mr, x0)[0]
+        located = np.isfinite(measured)
+        out = np.where(located, measured, out)
+    return out
