@@ -9,7 +9,7 @@ from fastapi import Depends, Request
 from sqlalchemy.orm import Session
 from starlette.concurrency import run_in_threadpool
 
-from app import keys
+from app import keys, sessions
 from app.authcache import Caller
 from app.problems import Problem
 from app.settings import Settings
@@ -49,12 +49,38 @@ def _authenticate_in_db(request: Request, token: str) -> Caller | None:
     return None if ids is None else Caller(*ids)
 
 
+_UNSAFE_METHODS = frozenset({"POST", "PUT", "PATCH", "DELETE"})
+
+
+def _session_in_db(request: Request, token: str) -> sessions.SessionCaller | None:
+    with request.app.state.sessionmaker() as session:
+        return sessions.find_session(session, token)
+
+
+async def _session_caller(request: Request, token: str) -> Caller:
+    """The organisation of the dashboard's session cookie (:mod:`app.sessions`); 401 for a session that
+    is unknown or over, 403 for a state-changing request without the session's CSRF token."""
+    found = await run_in_threadpool(_session_in_db, request, token)
+    if found is None:
+        raise _unauthorized("Session expired", "the session is over: sign in again")
+    if request.method in _UNSAFE_METHODS and not found.csrf_ok(request.headers.get(sessions.CSRF_HEADER)):
+        detail = f"send the session's CSRF token in {sessions.CSRF_HEADER}"
+        raise Problem(403, "csrf-failed", "CSRF check failed", detail)
+    request.state.web_session = found
+    return Caller(found.org_id, found.key_id)
+
+
 async def current_org(request: Request) -> Caller:
-    """The organisation of the ``Authorization: Bearer <key>`` header; 401 otherwise.
+    """The organisation of the ``Authorization: Bearer <key>`` header, else of the dashboard's session
+    cookie (state-changing requests with the cookie need its CSRF token, :mod:`app.sessions`); 401
+    otherwise.
 
     Async, with its own short session, so that a remembered key (:mod:`app.authcache`) costs no
     thread-pool hop and no query."""
     header = request.headers.get("authorization", "")
+    cookie = request.cookies.get(sessions.SESSION_COOKIE)
+    if not header and cookie:
+        return await _session_caller(request, cookie)
     scheme, _, token = header.partition(" ")
     token = token.strip()
     if scheme.lower() != "bearer" or not token:

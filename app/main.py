@@ -10,7 +10,7 @@ from app import problems
 from app.authcache import AuthCache
 from app.db import make_engine, make_sessionmaker
 from app.polling import PollingFastPath
-from app.routes import health, jobs, videos
+from app.routes import dashboard, health, jobs, session, videos
 from app.settings import Settings, get_settings
 from app.storage import LocalStorage
 
@@ -53,4 +53,6 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(jobs.router)  # first: routes are matched in order, and clients poll a job's
     app.include_router(videos.router)
     app.include_router(health.router)
+    app.include_router(session.router)
+    app.include_router(dashboard.router)  # the browser dashboard at / (app/dashboard/)
     return app

@@ -44,6 +44,7 @@ __all__ = [
     "Organisation",
     "UTCDateTime",
     "Video",
+    "WebSession",
     "new_id",
     "utcnow",
 ]
@@ -131,6 +132,22 @@ class ApiKey(Base):
     created_at: Mapped[datetime] = mapped_column(default=utcnow)
     last_used_at: Mapped[datetime | None]
     revoked_at: Mapped[datetime | None]
+
+
+class WebSession(Base):
+    """A dashboard sign-in (:mod:`app.sessions`): the SHA-256 of the random session token held in the
+    browser's HttpOnly cookie, and of its CSRF token; the organisation and the API key it was opened with
+    (a revoked key ends its sessions), and when it expires."""
+
+    __tablename__ = "web_sessions"
+
+    id: Mapped[str] = mapped_column(String(32), primary_key=True, default=new_id)
+    org_id: Mapped[str] = mapped_column(ForeignKey("organisations.id", ondelete="CASCADE"), index=True)
+    key_id: Mapped[str] = mapped_column(ForeignKey("api_keys.id", ondelete="CASCADE"), index=True)
+    token_hash: Mapped[str] = mapped_column(String(64), unique=True)
+    csrf_hash: Mapped[str] = mapped_column(String(64))
+    created_at: Mapped[datetime] = mapped_column(default=utcnow)
+    expires_at: Mapped[datetime] = mapped_column(index=True)
 
 
 class Video(Base):

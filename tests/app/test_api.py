@@ -42,10 +42,10 @@ from sqlalchemy import func, select
 from sqlalchemy.orm import Session, sessionmaker
 
 from app import db as dbmod
-from app import keys
+from app import keys, sessions
 from app import repositories as repo
 from app.main import create_app
-from app.models import ApiKey, Job, JobResult, Video
+from app.models import ApiKey, Job, JobResult, Video, WebSession
 from app.settings import Settings
 from app.storage import ANNOTATED_VIDEO, LocalStorage, job_key
 from pipeline import synth
@@ -336,6 +336,14 @@ COLLECTION_ROUTES = {
     ("GET", "/api/v1/jobs"),
     ("POST", "/api/v1/jobs"),
 }
+# the dashboard's sign-in (README, "Dashboard sessions"): no path parameters; isolation checked below and
+# in the session tests. Signing in is the one route whose credential is the body's key, not a header.
+SESSION_ROUTES = {
+    ("POST", "/api/v1/session"),
+    ("GET", "/api/v1/session"),
+    ("DELETE", "/api/v1/session"),
+}
+PUBLIC_ROUTES = {("POST", "/api/v1/session")}
 
 
 # CONTRACT §4 (the result files share one route, ``{filename}``)
@@ -429,8 +437,11 @@ def test_every_route_needs_a_valid_key(api: Api, world: dict[str, Any]) -> None:
         "wrong key": {"Authorization": f"Bearer vbi_{secrets.token_urlsafe(32)}"},
         "wrong key, right prefix": {"Authorization": f"Bearer {a.key[:12]}{secrets.token_urlsafe(32)}"},
         "revoked key": {"Authorization": f"Bearer {revoked}"},
+        "unknown session cookie": {"Cookie": f"{sessions.SESSION_COOKIE}={secrets.token_urlsafe(32)}"},
     }
     for method, template in api_routes(api.app):
+        if (method, template) in PUBLIC_ROUTES:  # test_session_sign_in_*
+            continue
         path = fill(template, values)
         for why, headers in bad_headers.items():
             r = call(api, method, path, headers)
@@ -450,7 +461,8 @@ def test_another_organisations_ids_answer_like_missing_ones(api: Api, world: dic
     mine["filename"] = "displacement.csv"
     random_ids = {**mine, "video_id": secrets.token_hex(16), "job_id": secrets.token_hex(16)}
     routes = api_routes(api.app)
-    unknown = [rt for rt in routes if not PARAM.search(rt[1]) and rt not in COLLECTION_ROUTES]
+    plain = COLLECTION_ROUTES | SESSION_ROUTES
+    unknown = [rt for rt in routes if not PARAM.search(rt[1]) and rt not in plain]
     assert not unknown, f"routes without an isolation check in test_api.py: {unknown}"
     parametrised = [rt for rt in routes if PARAM.search(rt[1])]
     for method, template in parametrised:
@@ -479,6 +491,9 @@ def test_another_organisations_ids_answer_like_missing_ones(api: Api, world: dic
     by_video = api.client.get("/api/v1/jobs", params={"video_id": mine["video_id"]}, headers=b.auth).json()
     assert by_video["total"] == 0
     assert api.count(Job, org_id=b.org_id) == 0 and api.count(Video, org_id=b.org_id) == 0
+    # the session route tells each key its own organisation
+    assert api.client.get("/api/v1/session", headers=b.auth).json()["org_id"] == b.org_id
+    assert api.client.get("/api/v1/session", headers=a.auth).json()["org_id"] == a.org_id
 
 
 # --- uploads --------------------------------------------------------------------------------------------
@@ -1173,3 +1188,183 @@ def test_videos_say_when_their_clip_will_be_deleted(make_api: Callable[..., Api]
     assert datetime.fromisoformat(got["raw_delete_after"]) == finished + timedelta(days=7)
     listed = api.client.get("/api/v1/videos", headers=t.auth).json()["items"][0]
     assert listed["raw_delete_after"] == got["raw_delete_after"]
+
+
+# --- dashboard sessions (app.sessions, app/routes/session.py) and the dashboard's files ------------------
+
+CSRF = sessions.CSRF_HEADER
+
+
+def browser(api: Api) -> TestClient:
+    """A client with its own cookie jar, as a browser is (``api.client`` stays cookie-free)."""
+    return TestClient(api.app)
+
+
+def sign_in(c: TestClient, key: str) -> str:
+    """Sign ``c`` in with ``key``: the session's CSRF token."""
+    r = c.post("/api/v1/session", json={"api_key": key}, headers={CSRF: "1"})
+    assert r.status_code == 201, r.text
+    return c.cookies[sessions.CSRF_COOKIE]
+
+
+def _cookie_attrs(r: httpx.Response, name: str) -> tuple[str, set[str]]:
+    (header,) = [v for v in r.headers.get_list("set-cookie") if v.startswith(f"{name}=")]
+    value, *attrs = header.split(";")
+    return value.split("=", 1)[1], {a.strip().lower() for a in attrs}
+
+
+def test_session_sign_in_sets_an_http_only_strict_cookie(api: Api, world: dict[str, Any]) -> None:
+    a = world["a"]
+    c = browser(api)
+    # no CSRF header, an unknown key, a malformed body: no session
+    assert_problem(c.post("/api/v1/session", json={"api_key": a.key}), 403, "csrf-failed")
+    unknown = {"api_key": f"vbi_{secrets.token_urlsafe(32)}"}
+    assert_problem(c.post("/api/v1/session", json=unknown, headers={CSRF: "1"}), 401, "unauthorized")
+    doc = assert_problem(c.post("/api/v1/session", json={}, headers={CSRF: "1"}), 422, "validation-error")
+    assert [e["field"] for e in doc["errors"]] == ["api_key"]
+    assert not c.cookies and api.count(WebSession) == 0
+
+    r = c.post("/api/v1/session", json={"api_key": a.key}, headers={CSRF: "1"})
+    assert r.status_code == 201, r.text
+    body = r.json()
+    assert body["org_id"] == a.org_id and body["via"] == "cookie" and body["expires_at"], body
+    assert r.headers["cache-control"] == "no-store"
+    token, attrs = _cookie_attrs(r, sessions.SESSION_COOKIE)
+    assert {"httponly", "samesite=strict", "path=/"} <= attrs, attrs
+    csrf, csrf_attrs = _cookie_attrs(r, sessions.CSRF_COOKIE)
+    assert "httponly" not in csrf_attrs and "samesite=strict" in csrf_attrs, csrf_attrs
+    assert a.key not in r.text and a.key not in str(r.headers) and token != csrf
+    # only SHA-256 digests are stored
+    with api.sessions() as s:
+        row = s.scalar(select(WebSession))
+        assert row.org_id == a.org_id and row.expires_at > row.created_at
+        assert row.token_hash == hashlib.sha256(token.encode()).hexdigest()
+        assert row.csrf_hash == hashlib.sha256(csrf.encode()).hexdigest()
+    # the cookie alone authenticates: the organisation's objects
+    assert c.get("/api/v1/session").json()["via"] == "cookie"
+    assert c.get(f"/api/v1/videos/{world['video']['id']}").status_code == 200
+    assert c.get(f"/api/v1/jobs/{world['job']['id']}/displacement.csv").status_code == 200
+    assert c.get("/api/v1/jobs").json()["total"] == 1
+    # a Bearer key wins over a cookie, and needs no CSRF token
+    bearer = c.get("/api/v1/session", headers=world["b"].auth).json()
+    assert (bearer["org_id"], bearer["via"], bearer["expires_at"]) == (world["b"].org_id, "bearer", None)
+    # signing in again replaces the browser's session
+    sign_in(c, a.key)
+    assert api.count(WebSession) == 1
+
+
+def test_cookie_requests_that_change_state_need_the_csrf_token(
+    api: Api, world: dict[str, Any], clip: Clip
+) -> None:
+    a, b = world["a"], world["b"]
+    c = browser(api)
+    csrf = sign_in(c, a.key)
+    other = browser(api)
+    other_csrf = sign_in(other, b.key)
+    video_id, job_id = world["video"]["id"], world["job"]["id"]
+    changes: list[tuple[str, str, dict[str, Any]]] = [
+        ("POST", "/api/v1/jobs", {"json": {"video_id": video_id, "spec": clip.spec}}),
+        ("POST", f"/api/v1/jobs/{job_id}/cancel", {}),
+        ("POST", "/api/v1/videos", {"content": clip.data, "headers": {"Content-Type": "video/mp4"}}),
+        ("DELETE", f"/api/v1/videos/{video_id}", {}),
+        ("DELETE", "/api/v1/session", {}),
+    ]
+    for method, path, kw in changes:
+        for bad in ({}, {CSRF: ""}, {CSRF: "1"}, {CSRF: secrets.token_urlsafe(24)}, {CSRF: other_csrf}):
+            r = c.request(method, path, **{**kw, "headers": {**kw.get("headers", {}), **bad}})
+            assert_problem(r, 403, "csrf-failed")
+    # nothing changed, and the session lives
+    assert api.count(Video) == 1 and api.count(Job) == 1 and api.count(WebSession) == 2
+    assert c.get(f"/api/v1/jobs/{job_id}").json()["status"] == "succeeded"
+    # with the session's own token they work
+    r = c.post("/api/v1/jobs", json={"video_id": video_id, "spec": clip.spec}, headers={CSRF: csrf})
+    assert r.status_code == 202, r.text
+    if api.broker is not None:
+        api.broker.job_ids.add(r.json()["id"])
+    r = c.post("/api/v1/videos", content=clip.data, headers={"Content-Type": "video/mp4", CSRF: csrf})
+    assert r.status_code == 201, r.text
+    assert c.delete(f"/api/v1/videos/{r.json()['id']}", headers={CSRF: csrf}).status_code == 204
+    # reads need no token
+    assert c.get(f"/api/v1/videos/{video_id}/frames/0.jpg").status_code == 200
+
+
+def test_sign_out_ends_the_session(api: Api, world: dict[str, Any]) -> None:
+    c = browser(api)
+    csrf = sign_in(c, world["a"].key)
+    token = c.cookies[sessions.SESSION_COOKIE]
+    r = c.delete("/api/v1/session", headers={CSRF: csrf})
+    assert r.status_code == 204
+    for name in (sessions.SESSION_COOKIE, sessions.CSRF_COOKIE):
+        value, attrs = _cookie_attrs(r, name)
+        assert value in ("", '""') and "max-age=0" in attrs, (name, attrs)
+    assert not c.cookies and api.count(WebSession) == 0
+    # a browser that kept the cookie is refused
+    stale = {"Cookie": f"{sessions.SESSION_COOKIE}={token}"}
+    assert_problem(api.client.get("/api/v1/videos", headers=stale), 401, "unauthorized")
+    assert_problem(api.client.get("/api/v1/session", headers=stale), 401, "unauthorized")
+    # with a Bearer key there is no session to end
+    assert api.client.delete("/api/v1/session", headers=world["a"].auth).status_code == 204
+
+
+def test_a_session_ends_at_its_expiry_and_with_its_key(api: Api, world: dict[str, Any]) -> None:
+    from datetime import timedelta
+
+    a = world["a"]
+    with dbmod.session_scope(api.sessions) as s:
+        org_id, key_id = keys.authenticate_ids(s, a.key)
+        expired = sessions.open_session(s, org_id, key_id, ttl=timedelta(seconds=-1))
+    cookie = {"Cookie": f"{sessions.SESSION_COOKIE}={expired.token}"}
+    doc = assert_problem(api.client.get("/api/v1/videos", headers=cookie), 401, "unauthorized")
+    assert "sign in again" in doc["detail"]
+    c = browser(api)
+    sign_in(c, a.key)
+    assert api.count(WebSession) == 1  # opening a session removed the expired one
+    assert c.get("/api/v1/videos").status_code == 200
+    with dbmod.session_scope(api.sessions) as s:
+        assert keys.revoke_key(s, org_id, key_id)
+    assert_problem(c.get("/api/v1/videos"), 401, "unauthorized")
+
+
+def test_another_organisations_session_sees_nothing(api: Api, world: dict[str, Any]) -> None:
+    """The isolation of test_another_organisations_ids_answer_like_missing_ones, signed in with a cookie."""
+    b = browser(api)
+    csrf = sign_in(b, world["b"].key)
+    mine = {"video_id": world["video"]["id"], "job_id": world["job"]["id"], "k": "0"}
+    mine["filename"] = "displacement.csv"
+    random_ids = {**mine, "video_id": secrets.token_hex(16), "job_id": secrets.token_hex(16)}
+    for method, template in api_routes(api.app):
+        if not PARAM.search(template):
+            continue
+        theirs = call(api_with(api, b), method, fill(template, mine), {CSRF: csrf})
+        missing = call(api_with(api, b), method, fill(template, random_ids), {CSRF: csrf})
+        doc = assert_problem(theirs, 404)
+        assert doc["title"] == assert_problem(missing, 404)["title"], (method, template)
+    for path in ("/api/v1/videos", "/api/v1/jobs"):
+        assert b.get(path).json()["total"] == 0
+    assert b.get("/api/v1/session").json()["org_id"] == world["b"].org_id
+    assert api.count(Video) == 1 and api.count(Job) == 1
+
+
+def api_with(api: Api, client: TestClient) -> Api:
+    """``api`` whose requests go through ``client`` (for :func:`call`)."""
+    return Api(api.app, client, api.settings, api.sessions, api.broker)
+
+
+def test_dashboard_pages_and_files(api: Api) -> None:
+    r = api.client.get("/")
+    assert r.status_code == 200 and r.headers["content-type"].startswith("text/html")
+    csp = r.headers["content-security-policy"]
+    assert "script-src 'self'" in csp and "default-src 'none'" in csp and "frame-ancestors 'none'" in csp
+    assert "unsafe-eval" not in csp and "'unsafe-inline'" not in csp.split("script-src")[1].split(";")[0]
+    assert "<script" in r.text and not re.search(r"<script(?![^>]*\bsrc=)[^>]*>", r.text), "an inline script"
+    for name in re.findall(r'(?:src|href)="/static/([^"]+)"', r.text):
+        assert api.client.get(f"/static/{name}").status_code == 200, name
+    js = api.client.get("/static/app.js")
+    assert js.headers["content-type"].startswith("text/javascript")
+    for name in re.findall(r'from "\./([\w-]+\.js)"', js.text):
+        assert api.client.get(f"/static/{name}").status_code == 200, name
+    plotly = api.client.get("/static/plotly.min.js")
+    assert plotly.status_code == 200 and plotly.headers["content-type"].startswith("text/javascript")
+    assert len(plotly.content) > 1_000_000
+    for bad in ("../main.py", "..%2Fmain.py", "index.html", "nope.js", "app.js.map", "%2e%2e/sessions.py"):
+        assert_problem(api.client.get(f"/static/{bad}"), 404)
