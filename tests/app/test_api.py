@@ -1368,3 +1368,25 @@ def test_dashboard_pages_and_files(api: Api) -> None:
     assert len(plotly.content) > 1_000_000
     for bad in ("../main.py", "..%2Fmain.py", "index.html", "nope.js", "app.js.map", "%2e%2e/sessions.py"):
         assert_problem(api.client.get(f"/static/{bad}"), 404)
+
+
+def test_no_route_serves_an_unredacted_frame(make_api: Callable[..., Api], bus_clip: Any) -> None:
+    """bus.jpg made into a clip: every frame the API (and so the dashboard, which shows only these)
+    serves has the people's heads and torsos blurred (Laplacian variance ≤ 15 % of the clip's); the
+    only other images are the annotated video's (tests/pipeline/test_annotate.py, the same check)."""
+    from pipeline.video import iter_frames
+    from tests.conftest import people_blurred
+
+    api = make_api(max_upload_bytes=64 * MiB)
+    t = api.tenant()
+    video = api.video(t, bus_clip.path.read_bytes())
+    frames = {f.index: f.bgr for f in iter_frames(bus_clip.path, color=True)}
+    for k in (0, 7, bus_clip.frames - 1):
+        r = api.client.get(f"/api/v1/videos/{video['id']}/frames/{k}.jpg", headers=t.auth)
+        assert r.status_code == 200 and r.headers["content-type"] == "image/jpeg"
+        shown = cv2.imdecode(np.frombuffer(r.content, np.uint8), cv2.IMREAD_COLOR)
+        for x, y, ratio in people_blurred(frames[k], shown, bus_clip.people(k)):
+            assert ratio <= 0.15, (k, (x, y), ratio)
+        again = api.client.get(f"/api/v1/videos/{video['id']}/frames/{k}.jpg", headers=t.auth)
+        assert again.content == r.content  # the cached copy is the redacted one
+    assert not [p for p in api.stored_files() if "previews" in p and not p.endswith(".jpg")]

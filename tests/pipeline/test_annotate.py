@@ -4,11 +4,9 @@ every frame (bus.jpg made into a panning clip), and the region schedule covering
 from __future__ import annotations
 
 import json
-from fractions import Fraction
 from pathlib import Path
 
 import av
-import cv2
 import numpy as np
 import pytest
 
@@ -16,10 +14,7 @@ from pipeline.analysis import analyze
 from pipeline.annotate import Overlay, draw_overlay, overlay_from_result, write_annotated
 from pipeline.privacy import Redactor, RegionSchedule, detect_every
 from pipeline.video import iter_frames, probe
-
-DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data"
-BUS = DATA / "bus.jpg"
-PEOPLE = [(671, 380, 139, 498), (51, 396, 197, 507), (222, 406, 123, 452)]  # bus.jpg's, x y w h px
+from tests.conftest import people_blurred
 
 
 def test_schedule_covers_a_person_walking_between_detections() -> None:
@@ -89,34 +84,18 @@ def test_annotated_video_of_an_analysis(clip_factory, tmp_path: Path) -> None:
     assert not list(tmp_path.glob(".*partial"))
 
 
-@pytest.mark.skipif(not BUS.is_file(), reason=f"real test data absent: {BUS} (see ../shared/data/README.md)")
-def test_people_are_blurred_in_every_frame(tmp_path: Path) -> None:
+def test_people_are_blurred_in_every_frame(bus_clip, tmp_path: Path) -> None:
     """bus.jpg moving 1 px a frame across a grey canvas for 1.5 s, detections every 10 frames: in each
-    frame of the annotated video the people's regions have lost their detail (Laplacian variance ≤ 15 %
-    of the source's), whichever frame it is. (HOG misses a person the frame's edge cuts: pipeline.privacy.)"""
-    bus = cv2.imread(str(BUS))
-    fps, n, W, H, X0, Y0 = 20, 30, 930, 1140, 40, 30
-    clip = tmp_path / "bus.mp4"
-    with av.open(str(clip), "w") as c:
-        s = c.add_stream("libx264", rate=Fraction(fps))
-        s.width, s.height, s.pix_fmt = W, H, "yuv420p"
-        s.options = {"crf": "18"}
-        for k in range(n):
-            img = np.full((H, W, 3), 128, np.uint8)
-            img[Y0 : Y0 + bus.shape[0], X0 + k : X0 + k + bus.shape[1]] = bus
-            for p in s.encode(av.VideoFrame.from_ndarray(img, format="bgr24")):
-                c.mux(p)
-        for p in s.encode(None):
-            c.mux(p)
-    t = np.arange(n) / fps
-    ov = Overlay(t, [], [], np.zeros((n, 0, 2)), np.zeros((n, 0), bool))
-    out = write_annotated(clip, ov, tmp_path / "a.mp4", Redactor(), privacy_every_s=0.5, max_width_px=2000)
-    lap = lambda img: cv2.Laplacian(cv2.cvtColor(img, cv2.COLOR_BGR2GRAY), cv2.CV_64F)  # noqa: E731
-    for src, dst in zip(iter_frames(clip, color=True), iter_frames(out.path, color=True), strict=True):
-        k = src.index
-        ls, ld = lap(src.bgr), lap(dst.bgr)
-        for x, y, bw, bh in PEOPLE:
-            x, y = x + X0 + k, y + Y0  # the person in this frame
-            x0, x1 = x + bw // 4, x + 3 * bw // 4  # the person's core
-            y0, y1 = y + bh // 8, y + bh // 2  # head and torso
-            assert ld[y0:y1, x0:x1].var() <= 0.15 * ls[y0:y1, x0:x1].var(), (k, (x, y))
+    frame of the annotated video the people's heads and torsos have lost their detail (Laplacian variance
+    ≤ 15 % of the source's), whichever frame it is. (HOG misses a person the frame's edge cuts: see
+    pipeline.privacy; here nobody is cut.)"""
+    n = bus_clip.frames
+    ov = Overlay(np.arange(n) / bus_clip.fps, [], [], np.zeros((n, 0, 2)), np.zeros((n, 0), bool))
+    out = write_annotated(
+        bus_clip.path, ov, tmp_path / "a.mp4", Redactor(), privacy_every_s=0.5, max_width_px=2000
+    )
+    assert out.privacy_frames == 4  # frames 0, 10, 20 and the last
+    pairs = zip(iter_frames(bus_clip.path, color=True), iter_frames(out.path, color=True), strict=True)
+    for src, dst in pairs:
+        for x, y, ratio in people_blurred(src.bgr, dst.bgr, bus_clip.people(src.index)):
+            assert ratio <= 0.15, (src.index, (x, y), ratio)
