@@ -59,6 +59,117 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
     return 0
 
 
+def _tfa_params(text: str):
+    """``--params``: "auto" or "ALPHA,BETA,GAMMA"."""
+    from pipeline.tfa import Window
+
+    if text == "auto":
+        return "auto"
+    try:
+        a, b, g = (float(v) for v in text.split(","))
+    except ValueError:
+        raise InputError(f"--params: expected 'auto' or ALPHA,BETA,GAMMA, got {text!r}") from None
+    return Window(a, b, g)
+
+
+def _cmd_tfa(args: argparse.Namespace) -> int:
+    from pipeline import tfa
+    from pipeline.results import RESULT_VERSION, Spectrogram, write_tfa_result
+    from pipeline.signals import load_record
+
+    t0 = time.perf_counter()
+    params = _tfa_params(args.params)
+    rec = load_record(args.signal, args.column, time_column=args.time_column, fs_hz=args.fs)
+    t_load = time.perf_counter() - t0
+    nyquist = rec.fs_hz / 2
+    if args.f_max >= nyquist:
+        raise InputError(f"--f-max {args.f_max:g} Hz is not below the Nyquist frequency {nyquist:g} Hz "
+                         f"of {Path(args.signal).name} ({rec.fs_hz:g} Hz)")
+    if not 0 < args.f_min < args.f_max:
+        raise InputError(f"--f-min must be positive and below --f-max, got {args.f_min:g} and {args.f_max:g}")
+    out = tfa.analyse_signal(rec.x, rec.fs_hz, args.f_min, args.f_max, args.method, params)
+    t_tfa = time.perf_counter() - t0 - t_load
+    summary = {
+        "version": RESULT_VERSION,
+        "source": {
+            "file": Path(args.signal).name,
+            "column": rec.column,
+            "time_column": rec.time_column,
+            "fs_hz": rec.fs_hz,
+            "samples": int(rec.x.size),
+            "duration_s": rec.duration_s,
+            "t0_s": rec.t0_s,
+        },
+        "tfa": {"signal": rec.column, "axis": None, **out.summary},
+        "timings_s": {"load": round(t_load, 4), "tfa": round(t_tfa, 4),
+                      "total": round(time.perf_counter() - t0, 4)},
+    }
+    spec = Spectrogram(rec.t0_s + out.tfr.t_s, out.tfr.f_hz, out.tfr.power, out.ridge.f_hz)
+    paths = write_tfa_result(summary, spec, args.out)
+    g = out.tfr.grid
+    print(
+        f"{args.method} of {rec.x.size} samples at {rec.fs_hz:g} Hz: {g.rows.size} rows × {g.n_cols} columns "
+        f"in {t_tfa:.1f} s; median ridge {summary['tfa']['ridge_median_hz']:.3f} Hz; "
+        f"wrote {', '.join(p.name for p in paths)} to {args.out}",
+        file=sys.stderr,
+    )
+    return 0
+
+
+def _cmd_calibrate(args: argparse.Namespace) -> int:
+    from pipeline.calibration import calibrate, parse_board, write_camera
+
+    board = parse_board(args.board)
+    cal = calibrate(args.source, board, args.square_mm, model="fisheye" if args.fisheye else "pinhole",
+                    max_views=args.max_views)
+    path = write_camera(cal, args.out)
+    if args.report:
+        import json
+
+        Path(args.report).write_text(json.dumps(cal.report(), indent=2) + "\n")
+    c = cal.camera
+    print(
+        f"{cal.model} calibration from {len(cal.views)} views ({cal.detected} boards found in "
+        f"{cal.candidates} of {cal.frames_read} frames): RMS reprojection error {cal.rms_px:.3f} px; "
+        f"fx {c['fx']:.2f}, fy {c['fy']:.2f}, cx {c['cx']:.2f}, cy {c['cy']:.2f} px; "
+        f"frame coverage {cal.coverage:.0%}; wrote {path}",
+        file=sys.stderr,
+    )
+    print("views used: " + ", ".join(v.name for v in cal.views), file=sys.stderr)
+    for w in cal.warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    return 0
+
+
+def _cmd_compare(args: argparse.Namespace) -> int:
+    from pipeline.compare import compare, parse_assignments, parse_pairing, write_comparison
+
+    pairings = [parse_pairing(m) for m in args.map]
+    cmp = compare(
+        args.result_dir, args.sensors, pairings,
+        kinds=parse_assignments(args.kind, "kind"), units=parse_assignments(args.unit, "unit"),
+        time_column=args.time_column, fs_hz=args.fs, lag_s=args.lag, lag_guess_s=args.lag_guess,
+        max_lag_s=args.max_lag, zero=args.zero, f_min_hz=args.f_min, f_max_hz=args.f_max,
+        method=args.method,
+    )
+    paths = write_comparison(cmp, args.out)
+    s = cmp.summary()
+    print(f"lag {s['lag_s']:+.4f} s (sensor time = vision time + lag)", file=sys.stderr)
+    for p in s["pairs"]:
+        if p["kind"] == "displacement":
+            print(f"{p['point']} vs {p['sensor']}: RMSE {p['rmse_mm']:.3f} mm, peak error "
+                  f"{p['peak_error_mm']:+.3f} mm, r {p['correlation']:.4f} ({p['samples']} samples)",
+                  file=sys.stderr)
+        else:
+            print(f"{p['point']} vs {p['sensor']}: ridge median {p['ridge_vision_median_hz']} Hz (vision) vs "
+                  f"{p['ridge_sensor_median_hz']} Hz (sensor), median |difference| "
+                  f"{p['ridge_median_abs_diff_hz']} Hz", file=sys.stderr)
+    for w in s["warnings"]:
+        print(f"warning: {w}", file=sys.stderr)
+    print(f"wrote {', '.join(p.name for p in paths)} to {args.out}", file=sys.stderr)
+    return 0
+
+
 def _synth_config(args: argparse.Namespace):
     from pipeline import synth
 
@@ -211,6 +322,53 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--spec", required=True, help="job spec JSON (CONTRACT §2)")
     p.add_argument("--out", required=True, help="output directory")
     p.set_defaults(func=_cmd_analyze)
+
+    p = sub.add_parser("tfa", help="time-frequency analysis (ST, MST, RMST) of a sensor record in a CSV file")
+    p.add_argument("signal", help="CSV file with a header row (one row per sample)")
+    p.add_argument("--column", required=True, help="the column to analyse")
+    rate = p.add_mutually_exclusive_group(required=True)
+    rate.add_argument("--time-column", help="the time column, s (evenly spaced)")
+    rate.add_argument("--fs", type=float, help="the sample rate, Hz (first sample at 0 s)")
+    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--method", choices=["rmst", "mst", "st"], default="rmst", help="default rmst")
+    p.add_argument("--f-min", type=float, default=0.5, help="lower edge of the band, Hz (default 0.5)")
+    p.add_argument("--f-max", type=float, default=30.0, help="upper edge of the band, Hz (default 30)")
+    p.add_argument("--params", default="auto", help="'auto' (default) or ALPHA,BETA,GAMMA of the MST window")
+    p.set_defaults(func=_cmd_tfa)
+
+    p = sub.add_parser("calibrate", help="camera intrinsics from a checkerboard clip or a folder of images")
+    p.add_argument("source", help="a clip of the board, or a folder of images")
+    p.add_argument("--board", required=True, help="inner corners COLSxROWS, e.g. 9x6 (10×7 squares)")
+    p.add_argument("--square-mm", type=float, required=True, help="side of one square, mm")
+    p.add_argument("--out", required=True, help="camera.json to write (the job spec's camera object)")
+    p.add_argument("--fisheye", action="store_true", help="OpenCV's fisheye model (default: pinhole)")
+    p.add_argument("--max-views", type=int, default=100, help="views used at most (default 100)")
+    p.add_argument("--report", help="also write a JSON report (RMS, views used, warnings) to this file")
+    p.set_defaults(func=_cmd_calibrate)
+
+    p = sub.add_parser("compare", help="compare a result with contact sensors (LVDT, accelerometer)")
+    p.add_argument("result_dir", help="a result folder of `vbi analyze` (result.json, displacement.csv)")
+    p.add_argument("sensors", help="sensor CSV: a time column (or --fs) and one column per sensor")
+    p.add_argument("--map", action="append", required=True, metavar="POINT=SENSOR",
+                   help="bridge point = sensor column (POINT:x=SENSOR for the horizontal); repeatable")
+    p.add_argument("--kind", action="append", default=[], metavar="SENSOR=KIND",
+                   help="displacement (default) or acceleration; repeatable")
+    p.add_argument("--unit", action="append", default=[], metavar="SENSOR=UNIT",
+                   help="a column's unit (mm, um, m, g, m/s^2, ...; default from the header's name[unit])")
+    rate = p.add_mutually_exclusive_group()
+    rate.add_argument("--time-column", help="the time column, s (default: a column named t, time, t_s, ...)")
+    rate.add_argument("--fs", type=float, help="the sample rate, Hz, when there is no time column")
+    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--lag", type=float, help="the lag, s (sensor time = vision time + lag): no search")
+    p.add_argument("--lag-guess", type=float, default=0.0, help="centre of the lag search, s (default 0)")
+    p.add_argument("--max-lag", type=float, default=5.0, help="half-width of the lag search, s (default 5)")
+    p.add_argument("--zero", choices=["first", "mean", "none"], default="first",
+                   help="how the displacement sensor is zeroed (default: at the first shared sample)")
+    p.add_argument("--method", choices=["rmst", "mst", "st"], default="rmst",
+                   help="accelerometers: transform")
+    p.add_argument("--f-min", type=float, default=0.5, help="accelerometers: band's lower edge, Hz")
+    p.add_argument("--f-max", type=float, help="accelerometers: band's upper edge, Hz (default 0.4 × fps)")
+    p.set_defaults(func=_cmd_compare)
 
     p = sub.add_parser("synth", help="render a synthetic inspection clip with ground truth")
     _add_synth_args(p, None)

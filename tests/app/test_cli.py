@@ -201,3 +201,64 @@ def test_nan_coordinates(static_clip, tmp_path):
         vbi("analyze", static_clip / "clip.mp4", "--spec", p, "--out", tmp_path / "o"),
         "bridge_points[0].pixel",
     )
+
+
+# --- vbi tfa: sensor records in CSV --------------------------------------------------------------
+
+
+def _record(path: Path, fs: float = 200.0, seconds: float = 20.0, uneven_at: int | None = None) -> Path:
+    import numpy as np
+
+    t = np.arange(int(fs * seconds)) / fs
+    if uneven_at is not None:
+        t[uneven_at:] += 0.3 / fs
+    acc = np.sin(2 * np.pi * (4.0 * t + 0.05 * t**2)) + 0.01 * t  # 4 → 6 Hz, with a drift
+    lines = ["t_s,acc_g,note"] + [f"{a:.6f},{b:.6e},x" for a, b in zip(t, acc, strict=True)]
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def test_tfa_writes_the_spectrogram_and_result(tmp_path):
+    import numpy as np
+
+    rec = _record(tmp_path / "acc.csv")
+    for rate in (["--time-column", "t_s"], ["--fs", "200"]):
+        out = tmp_path / f"out{len(rate[1])}"
+        proc = vbi("tfa", rec, "--column", "acc_g", *rate, "--out", out, "--f-min", "2", "--f-max", "9")
+        assert proc.returncode == 0, proc.stderr
+        doc = json.loads((out / "result.json").read_text())
+        assert doc["source"]["fs_hz"] == pytest.approx(200.0) and doc["source"]["samples"] == 4000
+        assert doc["tfa"]["method"] == "rmst" and doc["tfa"]["quasi_static_removed"]["detrend"] == "linear"
+        with np.load(out / "spectrogram.npz") as z:
+            assert set(z.files) == {"t_s", "f_hz", "power", "ridge_hz"}
+            t, ridge = z["t_s"], z["ridge_hz"]
+            assert z["power"].shape == (z["f_hz"].size, t.size)
+        inner = (t > 2) & (t < 18)
+        assert np.abs(ridge[inner] - (4.0 + 0.1 * t[inner])).max() < 0.1
+    proc = vbi("tfa", rec, "--column", "acc_g", "--fs", "200", "--out", tmp_path / "st", "--method", "st",
+               "--f-min", "2", "--f-max", "9")
+    assert proc.returncode == 0, proc.stderr
+
+
+def test_tfa_bad_inputs_are_exit_2_with_one_line(tmp_path):
+    rec = _record(tmp_path / "acc.csv")
+    out = tmp_path / "o"
+    _one_line_error(vbi("tfa", rec, "--column", "nope", "--fs", "200", "--out", out), "nope", "acc_g")
+    _one_line_error(vbi("tfa", rec, "--column", "note", "--fs", "200", "--out", out), "line 2", "note")
+    lines = rec.read_text().splitlines()
+    lines[10] = lines[10].replace(lines[10].split(",")[1], "abc")
+    (tmp_path / "bad.csv").write_text("\n".join(lines) + "\n")
+    _one_line_error(vbi("tfa", tmp_path / "bad.csv", "--column", "acc_g", "--fs", "200", "--out", out),
+                    "line 11", "'abc'")
+    _one_line_error(
+        vbi("tfa", _record(tmp_path / "uneven.csv", uneven_at=100), "--column", "acc_g",
+            "--time-column", "t_s", "--out", out),
+        "uneven", "line 102",
+    )
+    _one_line_error(vbi("tfa", rec, "--column", "acc_g", "--fs", "200", "--f-max", "150", "--out", out),
+                    "Nyquist", "100 Hz")
+    missing = vbi("tfa", tmp_path / "missing.csv", "--column", "a", "--fs", "1", "--out", out)
+    _one_line_error(missing, "missing.csv")
+    assert not (out / "result.json").exists()
+    both = vbi("tfa", rec, "--column", "acc_g", "--fs", "200", "--time-column", "t_s", "--out", out)
+    assert both.returncode == 2 and "not allowed with" in both.stderr
