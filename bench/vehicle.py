@@ -16,7 +16,7 @@ the truth box (a lost frame counts with the tracker's last good box), frames los
 ``fused``, ``ok = False`` for OpenCV's), and frames per second of the update calls alone (decoding not
 included; single process, whatever else the machine runs).
 
-    python bench/vehicle.py [--sections follower] [--width 1920 --height 1080 --fps 60 --duration 6]
+    python bench/vehicle.py [--sections follower position] [--width 1920 --height 1080 --fps 60 --duration 6]
                             [--sequences static handheld approach] [--trackers fused cv-kcf cv-csrt]
 """
 
@@ -188,7 +188,19 @@ def follower_section(a: argparse.Namespace) -> None:
             )
 
 
-SECTIONS: dict[str, Callable[[argparse.Namespace], None]] = {"follower": follower_section}
+def position_section(a: argparse.Namespace) -> None:
+    """Vehicle position and speed against the truth, both modes (``bench/vehicle_position.py``'s table)."""
+    from vehicle_position import position_table  # bench/ is on sys.path when this file is run
+
+    position_table(
+        a.width, a.height, a.fps, a.duration, a.seed, out=str(Path(a.out).parent / "vehicle_position")
+    )
+
+
+SECTIONS: dict[str, Callable[[argparse.Namespace], None]] = {
+    "follower": follower_section,
+    "position": position_section,
+}
 """Section name → function(args); later sections (detection time, mAP, analyse/decode ratio) add here."""
 
 

@@ -10,9 +10,13 @@ a point that disagrees with the others (leave-one-out residual above a tolerance
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
+
+if TYPE_CHECKING:
+    from .camera import Camera
 
 MIN_POINTS = 2
 _MINIMAL = {"similarity": 2, "affine": 3, "homography": 4}
@@ -125,3 +129,30 @@ def fit_frame(img: np.ndarray, world: np.ndarray, valid: np.ndarray, tol_px: flo
         except np.linalg.LinAlgError:
             break
     return FrameFit(None, used & False)
+
+
+def apply_per_frame(M: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """Map points (T, ..., 2) through one 3×3 projective transform per frame, ``M`` (T, 3, 3)."""
+    pts = np.asarray(pts, dtype=np.float64)
+    T = pts.shape[0]
+    flat = pts.reshape(T, -1, 2)
+    h = np.einsum("tnj,tij->tni", flat, M[:, :, :2]) + M[:, None, :, 2]
+    return (h[..., :2] / h[..., 2:3]).reshape(pts.shape)
+
+
+@dataclass
+class FrameMaps:
+    """Every frame's map from raw image px to world mm: the lens (``camera``, None for no correction)
+    then the frame's reference fit ``M`` (T, 3, 3; NaN where the fit failed, ``fitted`` False)."""
+
+    camera: Camera | None
+    M: np.ndarray
+    fitted: np.ndarray
+
+    def to_world(self, px: np.ndarray) -> np.ndarray:
+        """Raw image px (T, ..., 2) → world mm (same shape); NaN where the frame has no fit or px is NaN."""
+        if self.camera is None:
+            und = np.asarray(px, dtype=np.float64)
+        else:
+            und = self.camera.undistort_px(px)
+        return apply_per_frame(self.M, und)

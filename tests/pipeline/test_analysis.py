@@ -60,8 +60,11 @@ def test_two_three_and_four_reference_points(static_clip, n_ref):
     assert o["rmse_px"] < 0.1, o
 
 
-def test_parts_not_in_this_version_are_rejected_before_work(static_clip):
+def test_a_bad_vehicle_part_is_rejected_before_work(static_clip, tmp_path):
+    """vehicle.mode is no longer rejected; a model that does not exist is, before any frame is decoded."""
     spec, _ = _load(static_clip)
-    spec["vehicle"] = {"mode": "detect"}
-    with pytest.raises(SpecError, match=r"vehicle\.mode"):
-        analyze(static_clip / "clip.mp4", spec)
+    spec["vehicle"] = {"mode": "detect", "model": str(tmp_path / "none.onnx")}
+    polls = []
+    with pytest.raises(SpecError, match=r"vehicle\.model"):
+        analyze(static_clip / "clip.mp4", spec, should_cancel=lambda: bool(polls.append(1)))
+    assert polls == []

@@ -73,6 +73,7 @@ def test_annotated_video_of_an_analysis(clip_factory, tmp_path: Path) -> None:
     result = analyze(clip, json.loads((d / "spec.json").read_text()))
     ov = overlay_from_result(result)
     assert ov.reset is not None and ov.reset.shape == ov.valid.shape
+    assert all(int(p.reset.sum()) == p.resets for p in result.points)
     out = write_annotated(clip, ov, tmp_path / "annotated.mp4", Redactor(), max_width_px=480)
     info, src = probe(out.path), probe(clip)
     assert info.codec == "h264" and (info.width, info.height) == (480, 270) == (out.width, out.height)
