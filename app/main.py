@@ -10,7 +10,7 @@ from app import problems
 from app.authcache import AuthCache
 from app.db import make_engine, make_sessionmaker
 from app.polling import PollingFastPath
-from app.routes import dashboard, health, jobs, session, videos
+from app.routes import cameras, comparisons, dashboard, health, jobs, session, videos
 from app.settings import Settings, get_settings
 from app.storage import LocalStorage
 
@@ -50,8 +50,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.inline_reads = engine.dialect.name == "sqlite"
     problems.install(app)
     app.add_middleware(PollingFastPath, state=app.state)
+    # before jobs: its GET /jobs/{id}/{filename} would take GET /jobs/{id}/comparisons (4 cheap regexes)
+    app.include_router(comparisons.router)
     app.include_router(jobs.router)  # first: routes are matched in order, and clients poll a job's
     app.include_router(videos.router)
+    app.include_router(cameras.router)
     app.include_router(health.router)
     app.include_router(session.router)
     app.include_router(dashboard.router)  # the browser dashboard at / (app/dashboard/)

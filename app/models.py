@@ -35,10 +35,13 @@ from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
 from sqlalchemy.types import TypeDecorator
 
 __all__ = [
+    "JOB_KINDS",
     "JOB_STATUSES",
     "TERMINAL_STATUSES",
     "ApiKey",
     "Base",
+    "CameraProfile",
+    "Comparison",
     "Job",
     "JobResult",
     "Organisation",
@@ -59,6 +62,8 @@ NAMING_CONVENTION = {
 
 JOB_STATUSES = ("queued", "running", "succeeded", "failed", "cancelled")
 TERMINAL_STATUSES = frozenset({"succeeded", "failed", "cancelled"})
+JOB_KINDS = ("analyze", "calibrate")
+"""``analyze``: a spec run on a clip (CONTRACT §2); ``calibrate``: a camera profile from a board clip."""
 
 
 def new_id() -> str:
@@ -196,7 +201,9 @@ class Job(Base):
     ``revision`` grows by one with every change of the row (the API's ``ETag``); the repositories change
     jobs only through UPDATE statements that increment it. ``attempts`` counts claims by workers.
     ``error`` is an RFC 9457 problem object. ``request_hash`` is the SHA-256 of the creating request, for
-    ``Idempotency-Key`` replays.
+    ``Idempotency-Key`` replays. ``kind`` (:data:`JOB_KINDS`) says what the worker runs: ``analyze`` (the
+    spec is CONTRACT §2's) or ``calibrate`` (the spec is ``{board, square_mm, model, name}``, the result a
+    :class:`CameraProfile`).
     """
 
     __tablename__ = "jobs"
@@ -215,6 +222,7 @@ class Job(Base):
     org_id: Mapped[str] = mapped_column(ForeignKey("organisations.id", ondelete="CASCADE"))
     video_id: Mapped[str] = mapped_column(ForeignKey("videos.id", ondelete="CASCADE"), index=True)
     spec: Mapped[dict[str, Any]]
+    kind: Mapped[str] = mapped_column(String(16), default="analyze", server_default=text("'analyze'"))
     status: Mapped[str] = mapped_column(String(16), default="queued", server_default=text("'queued'"))
     stage: Mapped[str | None] = mapped_column(String(32))
     progress: Mapped[float] = mapped_column(Double, default=0.0, server_default=text("0"))
@@ -281,3 +289,38 @@ class JobResult(Base):
         """The file ``filename``'s bytes, None when the job produced no such file."""
         blob = getattr(self, self.column_for(filename))
         return None if blob is None else self.decompress(blob)
+
+
+class CameraProfile(Base):
+    """A lens calibrated by a ``calibrate`` job: ``camera`` is the spec's ``camera`` object (CONTRACT §2),
+    ``report`` what the calibration reported (RMS reprojection error, views used, coverage, warnings).
+    The source job and video are plain ids, not foreign keys: a profile outlives its clip."""
+
+    __tablename__ = "camera_profiles"
+    __table_args__ = (Index("ix_camera_profiles_org_id_created_at", "org_id", "created_at"),)
+
+    id: Mapped[str] = mapped_column(String(32), primary_key=True, default=new_id)
+    org_id: Mapped[str] = mapped_column(ForeignKey("organisations.id", ondelete="CASCADE"))
+    name: Mapped[str] = mapped_column(String(200), default="")
+    camera: Mapped[dict[str, Any]]
+    report: Mapped[dict[str, Any]]
+    source_job_id: Mapped[str | None] = mapped_column(String(32))
+    source_video_id: Mapped[str | None] = mapped_column(String(32))
+    created_at: Mapped[datetime] = mapped_column(default=utcnow)
+
+
+class Comparison(Base):
+    """A succeeded job's result compared with a contact-sensor record (``pipeline.compare``): the
+    request (file name, size, digest, pairings, kinds, units, time base), ``comparison.json`` as
+    ``summary``, and ``aligned.csv`` zlib-compressed (deferred; None when there is no displacement pair)."""
+
+    __tablename__ = "comparisons"
+    __table_args__ = (Index("ix_comparisons_job_id_created_at", "job_id", "created_at"),)
+
+    id: Mapped[str] = mapped_column(String(32), primary_key=True, default=new_id)
+    org_id: Mapped[str] = mapped_column(ForeignKey("organisations.id", ondelete="CASCADE"), index=True)
+    job_id: Mapped[str] = mapped_column(ForeignKey("jobs.id", ondelete="CASCADE"))
+    request: Mapped[dict[str, Any]]
+    summary: Mapped[dict[str, Any]]
+    aligned_csv: Mapped[bytes | None] = mapped_column(LargeBinary, deferred=True)
+    created_at: Mapped[datetime] = mapped_column(default=utcnow)

@@ -38,7 +38,18 @@ from sqlalchemy import (
 from sqlalchemy.orm import Session
 
 from app.db import insert_ignoring_conflict
-from app.models import JOB_STATUSES, TERMINAL_STATUSES, Job, JobResult, Video, new_id, utcnow
+from app.models import (
+    JOB_KINDS,
+    JOB_STATUSES,
+    TERMINAL_STATUSES,
+    CameraProfile,
+    Comparison,
+    Job,
+    JobResult,
+    Video,
+    new_id,
+    utcnow,
+)
 
 __all__ = [
     "DeletedVideo",
@@ -47,16 +58,24 @@ __all__ = [
     "Page",
     "VideoUnavailable",
     "claim",
+    "create_camera_profile",
+    "create_comparison",
     "create_job",
     "create_video",
+    "delete_camera_profile",
     "delete_video",
     "finish",
+    "get_camera_profile",
+    "get_comparison",
+    "get_comparison_aligned",
     "get_job",
     "get_result",
     "get_result_file",
     "get_video",
     "is_cancel_requested",
     "job_for_worker",
+    "list_camera_profiles",
+    "list_comparisons",
     "list_jobs",
     "list_videos",
     "mark_raw_deleted",
@@ -200,6 +219,9 @@ def delete_video(session: Session, org_id: str, video_id: str) -> DeletedVideo |
         return None
     job_ids = list(session.scalars(select(Job.id).where(Job.video_id == video_id)))
     session.execute(
+        delete(Comparison).where(Comparison.job_id.in_(select(Job.id).where(Job.video_id == video_id)))
+    )
+    session.execute(
         delete(JobResult).where(JobResult.job_id.in_(select(Job.id).where(Job.video_id == video_id)))
     )
     session.execute(delete(Job).where(Job.video_id == video_id))
@@ -261,9 +283,10 @@ def create_job(
     *,
     idempotency_key: str | None = None,
     body_hash: str | None = None,
+    kind: str = "analyze",
 ) -> tuple[Job, bool]:
-    """A new queued job, or the job an earlier request with the same ``idempotency_key`` made:
-    ``(job, created)``.
+    """A new queued job of ``kind`` (:data:`app.models.JOB_KINDS`), or the job an earlier request with the
+    same ``idempotency_key`` made: ``(job, created)``.
 
     Same key and same request (``body_hash``, default :func:`request_hash` of ``video_id`` and
     ``spec``) → the existing job, ``created`` False. Same key, other request →
@@ -271,6 +294,8 @@ def create_job(
     :class:`VideoUnavailable` for one whose clip retention deleted. Concurrent requests with one key
     make one job.
     """
+    if kind not in JOB_KINDS:
+        raise ValueError(f"unknown job kind {kind!r} (one of {', '.join(JOB_KINDS)})")
     digest = body_hash or request_hash(video_id, spec)
     if idempotency_key is not None:
         existing = _by_idempotency_key(session, org_id, idempotency_key)
@@ -286,6 +311,7 @@ def create_job(
         "org_id": org_id,
         "video_id": video_id,
         "spec": dict(spec),
+        "kind": kind,
         "status": "queued",
         "idempotency_key": idempotency_key,
         "request_hash": digest,
@@ -326,11 +352,17 @@ def list_jobs(
     *,
     status: str | Sequence[str] | None = None,
     video_id: str | None = None,
+    kind: str | None = None,
     limit: int = 50,
     offset: int = 0,
 ) -> Page[Job]:
-    """The organisation's jobs, newest first, optionally only those of some statuses or one video."""
+    """The organisation's jobs, newest first, optionally only those of some statuses, one video or one
+    kind."""
     stmt = select(Job).where(Job.org_id == org_id)
+    if kind is not None:
+        if kind not in JOB_KINDS:
+            raise ValueError(f"unknown job kind {kind!r} (one of {', '.join(JOB_KINDS)})")
+        stmt = stmt.where(Job.kind == kind)
     if status is not None:
         statuses = [status] if isinstance(status, str) else list(status)
         unknown = [s for s in statuses if s not in JOB_STATUSES]
@@ -603,5 +635,116 @@ def get_result_file(session: Session, org_id: str, job_id: str, filename: str) -
     KeyError for a name that is not a result file."""
     column = getattr(JobResult, JobResult.column_for(filename))
     stmt = select(column).join(Job, Job.id == JobResult.job_id).where(Job.id == job_id, Job.org_id == org_id)
+    blob = session.scalar(stmt)
+    return None if blob is None else JobResult.decompress(blob)
+
+
+# --- camera profiles -----------------------------------------------------------------------------------
+
+
+def create_camera_profile(
+    session: Session,
+    org_id: str,
+    *,
+    name: str,
+    camera: Mapping[str, Any],
+    report: Mapping[str, Any],
+    source_job_id: str | None = None,
+    source_video_id: str | None = None,
+) -> CameraProfile:
+    """A new camera profile: ``camera`` is the spec's ``camera`` object, ``report`` the calibration's.
+    Store it in the transaction that finishes its calibration job."""
+    profile = CameraProfile(
+        id=new_id(),
+        org_id=org_id,
+        name=(name or "")[:200],
+        camera=dict(camera),
+        report=dict(report),
+        source_job_id=source_job_id,
+        source_video_id=source_video_id,
+    )
+    session.add(profile)
+    session.flush()
+    return profile
+
+
+def get_camera_profile(session: Session, org_id: str, profile_id: str) -> CameraProfile | None:
+    """The organisation's camera profile ``profile_id``, or None."""
+    stmt = select(CameraProfile).where(CameraProfile.id == profile_id, CameraProfile.org_id == org_id)
+    return session.scalar(stmt)
+
+
+def list_camera_profiles(
+    session: Session, org_id: str, *, job_id: str | None = None, limit: int = 50, offset: int = 0
+) -> Page[CameraProfile]:
+    """The organisation's camera profiles, newest first; ``job_id``: only the one that job made."""
+    stmt = select(CameraProfile).where(CameraProfile.org_id == org_id)
+    if job_id is not None:
+        stmt = stmt.where(CameraProfile.source_job_id == job_id)
+    stmt = stmt.order_by(CameraProfile.created_at.desc(), CameraProfile.id.desc())
+    return _page(session, stmt, limit, offset)
+
+
+def delete_camera_profile(session: Session, org_id: str, profile_id: str) -> bool:
+    """Delete the organisation's camera profile; False if there is none. Jobs that used it keep their
+    copy of its ``camera`` object in their spec."""
+    result = session.execute(
+        delete(CameraProfile)
+        .where(CameraProfile.id == profile_id, CameraProfile.org_id == org_id)
+        .execution_options(synchronize_session=False)
+    )
+    return result.rowcount == 1
+
+
+# --- comparisons ---------------------------------------------------------------------------------------
+
+
+def create_comparison(
+    session: Session,
+    org_id: str,
+    job_id: str,
+    *,
+    request: Mapping[str, Any],
+    summary: Mapping[str, Any],
+    aligned_csv: bytes | None = None,
+) -> Comparison:
+    """Store a comparison of the organisation's job with a sensor record; :class:`NotFound` when the job
+    is not the organisation's (or is gone)."""
+    if get_job(session, org_id, job_id) is None:
+        raise NotFound("job", job_id)
+    row = Comparison(
+        id=new_id(),
+        org_id=org_id,
+        job_id=job_id,
+        request=dict(request),
+        summary=dict(summary),
+        aligned_csv=None if aligned_csv is None else JobResult.compress(aligned_csv),
+    )
+    session.add(row)
+    session.flush()
+    return row
+
+
+def list_comparisons(
+    session: Session, org_id: str, job_id: str, *, limit: int = 50, offset: int = 0
+) -> Page[Comparison]:
+    """The comparisons of the organisation's job, newest first."""
+    stmt = select(Comparison).where(Comparison.org_id == org_id, Comparison.job_id == job_id)
+    return _page(session, stmt.order_by(Comparison.created_at.desc(), Comparison.id.desc()), limit, offset)
+
+
+def get_comparison(session: Session, org_id: str, job_id: str, comparison_id: str) -> Comparison | None:
+    """One comparison of the organisation's job, or None."""
+    stmt = select(Comparison).where(
+        Comparison.id == comparison_id, Comparison.job_id == job_id, Comparison.org_id == org_id
+    )
+    return session.scalar(stmt)
+
+
+def get_comparison_aligned(session: Session, org_id: str, job_id: str, comparison_id: str) -> bytes | None:
+    """The comparison's ``aligned.csv`` (decompressed), None when it has none or does not exist."""
+    stmt = select(Comparison.aligned_csv).where(
+        Comparison.id == comparison_id, Comparison.job_id == job_id, Comparison.org_id == org_id
+    )
     blob = session.scalar(stmt)
     return None if blob is None else JobResult.decompress(blob)

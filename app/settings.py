@@ -34,6 +34,9 @@ class Settings(BaseSettings):
         None, description="If set, `vbi serve`/`vbi api` ensure an organisation `default` with this key."
     )
     max_upload_bytes: int = Field(4 * GiB, gt=0, description="Largest accepted upload, bytes.")
+    max_sensor_csv_bytes: int = Field(
+        256 << 20, gt=0, description="Largest sensor record accepted for a comparison, bytes."
+    )
     privacy_model: Path | None = Field(None, description="A COCO YOLO ONNX model for people detection.")
     job_soft_time_limit_s: int = Field(3600, gt=0, description="Celery soft time limit of one analysis.")
     job_hard_time_limit_s: int = Field(3900, gt=0, description="Celery hard time limit (worker killed).")

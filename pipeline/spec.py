@@ -46,6 +46,8 @@ if TYPE_CHECKING:
 __all__ = [
     "BridgePoint",
     "Camera",
+    "CameraOrProfile",
+    "CameraProfileRef",
     "FisheyeCamera",
     "PinholeCamera",
     "ReferencePoint",
@@ -190,6 +192,37 @@ class FisheyeCamera(_Model):
 
 
 Camera = Annotated[PinholeCamera | FisheyeCamera, Field(discriminator="model")]
+"""A lens model: what ``vbi calibrate`` writes and what the analysis runs with."""
+
+
+class CameraProfileRef(_Model):
+    """A camera profile of the service (``POST /api/v1/cameras``), named by its id. The service replaces
+    it by the profile's lens model when the job is created; the pipeline itself cannot resolve it."""
+
+    profile: Annotated[Str, Field(min_length=1, max_length=64)] = Field(
+        description="The id of one of the organisation's camera profiles. Required."
+    )
+
+
+def _camera_tag(v: Any) -> str | None:
+    if isinstance(v, CameraProfileRef):
+        return "profile"
+    if isinstance(v, PinholeCamera | FisheyeCamera):
+        return v.model
+    if isinstance(v, Mapping):
+        if "profile" in v and "model" not in v:
+            return "profile"
+        return v.get("model")  # type: ignore[no-any-return]
+    return "pinhole"  # not an object: the pinhole model's "must be an object"
+
+
+CameraOrProfile = Annotated[
+    Annotated[PinholeCamera, Tag("pinhole")]
+    | Annotated[FisheyeCamera, Tag("fisheye")]
+    | Annotated[CameraProfileRef, Tag("profile")],
+    Discriminator(_camera_tag),
+]
+"""The spec's ``camera``: a lens model, or ``{"profile": id}`` (resolved by the service)."""
 
 
 # ----------------------------------------------------------------------------------------------
@@ -380,7 +413,11 @@ class Spec(_Model):
         description="At least 2: 2 give a similarity per frame, 3 (not collinear) an affine map, 4 or more "
         "(4 of them with no 3 on a line) a homography. Required."
     )
-    camera: Camera | None = Field(None, description="Lens model; null (the default): no lens correction.")
+    camera: CameraOrProfile | None = Field(
+        None,
+        description='Lens model; null (the default): no lens correction. {"profile": id} names a camera '
+        "profile of the service, which replaces it by the profile's lens model.",
+    )
     tracking: Tracking = Field(default_factory=Tracking, description="Default: all of Tracking's defaults.")
     vehicle: Vehicle = Field(default_factory=VehicleOff, description='Default {"mode": "off"}.')
     tfa: Tfa | None = Field(None, description="null (the default) turns the time-frequency analysis off.")
@@ -541,11 +578,14 @@ def load_spec(path: str | os.PathLike[str]) -> Spec:
 def check_against_video(spec: Spec, info: VideoInfo) -> None:
     """Check the spec against the clip it will run on; raises SpecError listing every problem.
 
-    Every pixel must lie in the upright frame (x in [0, width − 1], y in [0, height − 1]), every wheel box
-    inside it, ``frame`` and ``vehicle.frame`` must be frames of the clip, and ``tfa.f_max_hz`` below
-    half the median frame rate (the displacement is resampled to that rate).
+    A camera profile (``{"profile": id}``) must have been resolved into its lens model (by the service)
+    first. Every pixel must lie in the upright frame (x in [0, width − 1], y in [0, height − 1]), every
+    wheel box inside it, ``frame`` and ``vehicle.frame`` must be frames of the clip, and ``tfa.f_max_hz``
+    below half the median frame rate (the displacement is resampled to that rate).
     """
     errors: list[tuple[str, str]] = []
+    if isinstance(spec.camera, CameraProfileRef):
+        raise SpecError([("camera.profile", UNRESOLVED_PROFILE)])
     w, h = info.width, info.height
     outside = f"outside the {w}×{h} frame"
     for kind, points in (("bridge_points", spec.bridge_points), ("reference_points", spec.reference_points)):
@@ -574,6 +614,12 @@ def check_against_video(spec: Spec, info: VideoInfo) -> None:
             errors.append(("tfa.f_max_hz", msg))
     if errors:
         raise SpecError(errors)
+
+
+UNRESOLVED_PROFILE = (
+    "a camera profile is resolved by the service when the job is created; give the lens model itself "
+    "(the camera object that vbi calibrate writes)"
+)
 
 
 def _past_end(k: int, frames: int) -> str:

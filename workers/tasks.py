@@ -6,14 +6,18 @@ redelivered or duplicate message does nothing), run ``pipeline.analyze`` with pr
 row (throttled) and cancellation read from it (throttled), make the annotated MP4 (stage ``annotate``,
 ``VBI_ANNOTATE_VIDEO``) into the job's storage, store the result files in the database and finish the
 row: succeeded, failed (with a problem object) or cancelled. With ``VBI_RETENTION_DAYS=0`` the clip is
-purged as soon as its last job finished. ``vbi.purge_raw`` (every ``retention_sweep_s``, from the beat):
-:func:`app.retention.purge_expired`.
+purged as soon as its last job finished. A job of kind ``calibrate`` runs ``pipeline.calibration.calibrate``
+on the clip instead (stage ``calibrate``; a helper thread keeps the row's heartbeat and finishes the job
+``cancelled`` when asked, as the calibration takes no callbacks) and stores its camera profile in the
+transaction that finishes the row; no annotated video, no purge. ``vbi.purge_raw`` (every
+``retention_sweep_s``, from the beat): :func:`app.retention.purge_expired`.
 """
 
 from __future__ import annotations
 
 import logging
 import tempfile
+import threading
 import time
 from datetime import timedelta
 from functools import lru_cache
@@ -32,6 +36,7 @@ from app.settings import get_settings
 from app.storage import ANNOTATED_VIDEO, LocalStorage, job_key, video_key
 from pipeline.analysis import analyze
 from pipeline.annotate import overlay_from_result, write_annotated
+from pipeline.calibration import Calibration, calibrate
 from pipeline.errors import Cancelled, InputError
 from pipeline.results import Result, write_result
 from workers.celery_app import ANALYZE_TASK, PURGE_TASK, REQUEUE_TASK, celery_app
@@ -40,6 +45,7 @@ log = logging.getLogger("vbi.worker")
 
 PROGRESS_EVERY_S = 1.0  # at most one progress write a second
 CANCEL_POLL_EVERY_S = 0.5  # at most two cancellation reads a second
+HEARTBEAT_EVERY_S = 10.0  # a calibration's heartbeat (it reports no progress of its own)
 
 
 @lru_cache(maxsize=1)
@@ -93,8 +99,9 @@ def analyze_job(self: Any, job_id: str) -> str:
         if found is None:
             return "skipped"
         job, video = found
-        spec, attempt = dict(job.spec), job.attempts
+        spec, attempt, kind = dict(job.spec), job.attempts, job.kind
         org_id, video_id, raw_deleted = video.org_id, video.id, video.raw_deleted_at is not None
+        filename = video.filename or "the clip"
     storage = LocalStorage(settings.storage_dir)
     clip = storage.local_path(video_key(org_id, video_id))
 
@@ -105,6 +112,8 @@ def analyze_job(self: Any, job_id: str) -> str:
             error = _problem(
                 "clip-deleted", "Clip deleted", "the raw clip was deleted by the retention policy", 410
             )
+        elif kind == "calibrate":
+            return _calibration_job(job_id, attempt, org_id, video_id, clip, filename, spec, channel)
         else:
             result = analyze(clip, spec, on_progress=channel.progress, should_cancel=channel.should_cancel)
             annotated = None
@@ -140,9 +149,85 @@ def analyze_job(self: Any, job_id: str) -> str:
         error = _problem("internal-error", "The analysis failed", f"{type(err).__name__}: {err}", 500)
     with session_scope(_db()) as session:
         finished = repo.finish(session, job_id, status, error, attempt=attempt)
-    if finished:
+    if finished and kind == "analyze":
         _purge_if_due(storage, video_id)
     return status
+
+
+def _calibration_job(
+    job_id: str,
+    attempt: int,
+    org_id: str,
+    video_id: str,
+    clip: Path,
+    filename: str,
+    spec: dict[str, Any],
+    channel: _JobChannel,
+) -> str:
+    """Calibrate from the clip and store the profile with the finished row; its final status. Raises what
+    the calibration raises (InputError with the clip's own name in its message, Cancelled)."""
+    model = spec.get("model", "pinhole")
+    try:
+        cal = _with_heartbeat(
+            job_id,
+            attempt,
+            channel,
+            lambda: calibrate(clip, tuple(spec["board"]), float(spec["square_mm"]), model=model),
+        )
+    except InputError as err:  # the stored clip is named by its id: say the client's file name
+        raise InputError(str(err).replace(str(clip), filename).replace(clip.name, filename)) from None
+    report = {k: v for k, v in cal.report().items() if k != "camera"}
+    with session_scope(_db()) as session:
+        repo.create_camera_profile(
+            session,
+            org_id,
+            name=str(spec.get("name", "")),
+            camera=cal.camera,
+            report=report,
+            source_job_id=job_id,
+            source_video_id=video_id,
+        )
+        if repo.finish(session, job_id, "succeeded", attempt=attempt):
+            return "succeeded"
+        session.rollback()  # cancelled, requeued or deleted meanwhile: keep nothing
+    return "superseded"
+
+
+def _with_heartbeat(job_id: str, attempt: int, channel: _JobChannel, work: Any) -> Calibration:
+    """``work()`` in this thread while a helper thread writes the row's heartbeat (stage ``calibrate``)
+    every :data:`HEARTBEAT_EVERY_S` and watches for a cancel: once one is asked for, it finishes the row
+    ``cancelled`` (the work cannot be interrupted, so it runs on, and its result is dropped: the row is
+    no longer running) and Cancelled is raised here when the work returns. A row that is no longer this
+    worker's (requeued, deleted) is left alone, and Cancelled raised too, as :func:`analyze_job` does."""
+    done = threading.Event()
+    cancelled = threading.Event()
+
+    def watch() -> None:
+        last_beat = 0.0
+        while not done.wait(CANCEL_POLL_EVERY_S):
+            now = time.monotonic()
+            if now - last_beat >= HEARTBEAT_EVERY_S:
+                last_beat = now
+                channel.progress("calibrate", 0.0)
+            if channel.should_cancel():
+                with session_scope(_db()) as session:
+                    found = repo.job_for_worker(session, job_id)
+                    if found is not None and found[0].cancel_requested:
+                        repo.finish(session, job_id, "cancelled", attempt=attempt)
+                cancelled.set()
+                return
+
+    channel.progress("calibrate", 0.0)
+    watcher = threading.Thread(target=watch, name=f"vbi-heartbeat-{job_id}", daemon=True)
+    watcher.start()
+    try:
+        out = work()
+    finally:
+        done.set()
+        watcher.join()
+    if cancelled.is_set():
+        raise Cancelled
+    return out
 
 
 def _annotate(

@@ -78,6 +78,18 @@ export async function del(path) {
   return (await request(path, { method: "DELETE" })).body;
 }
 
+/** POST a multipart form (FormData: files and text fields); resolves to the parsed JSON body. */
+export async function postForm(path, form) {
+  const h = { Accept: "application/json", [CSRF_HEADER]: csrfToken() };
+  const r = await fetch(BASE + path, { method: "POST", headers: h, body: form, credentials: "same-origin", cache: "no-store" });
+  if (!r.ok) {
+    const problem = await problemOf(r);
+    if (r.status === 401) onSignedOut();
+    throw new ApiError(r.status, problem);
+  }
+  return r.json();
+}
+
 /** The text of a result file (CSV). */
 export async function getText(path) {
   const r = await fetch(BASE + path, { credentials: "same-origin", cache: "no-store" });

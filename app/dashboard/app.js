@@ -1,5 +1,5 @@
 // The dashboard's shell: sign-in state, the header, and the views chosen by the URL's fragment
-// (#/videos, #/videos/<id>, #/videos/<id>/setup, #/jobs, #/jobs/<id>, #/signin).
+// (#/videos, #/videos/<id>, #/videos/<id>/setup, #/jobs, #/jobs/<id>, #/cameras, #/signin).
 
 import * as api from "./api.js";
 import { h, message, replace } from "./ui.js";
@@ -7,6 +7,7 @@ import { renderVideos, renderVideo } from "./videos.js";
 import { renderSetup } from "./setup.js";
 import { renderJobs } from "./jobs.js";
 import { renderResult } from "./result.js";
+import { renderCameras } from "./cameras.js";
 
 const main = document.getElementById("main");
 let me = null; // GET /api/v1/session of the signed-in caller
@@ -119,6 +120,7 @@ async function route() {
     else if (parts[0] === "videos") cleanup = await renderVideo(ctx, parts[1]);
     else if (parts[0] === "jobs" && parts.length === 1) cleanup = await renderJobs(ctx);
     else if (parts[0] === "jobs") cleanup = await renderResult(ctx, parts[1]);
+    else if (parts[0] === "cameras") cleanup = await renderCameras(ctx);
     else replace(main, message("error", "No such page."), h("p", {}, h("a", { href: "#/videos" }, "Back to the videos")));
   } catch (ex) {
     if (ex instanceof api.ApiError && ex.status === 401) return;

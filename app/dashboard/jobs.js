@@ -78,7 +78,7 @@ function jobRow(job, videos, onCancel) {
 }
 
 export async function renderJobs(ctx) {
-  const [jobs, videoList] = await Promise.all([api.all("/jobs"), api.all("/videos")]);
+  const [jobs, videoList] = await Promise.all([api.all("/jobs?kind=analyze"), api.all("/videos")]);
   const videos = new Map(videoList.map((v) => [v.id, v]));
   const byId = new Map(jobs.map((j) => [j.id, j]));
   const tbody = h("tbody");
@@ -101,7 +101,8 @@ export async function renderJobs(ctx) {
     ctx.main,
     h("section.card", {},
       h("h1", {}, `Jobs (${jobs.length})`),
-      h("p.muted", {}, "Unfinished jobs update live. Open a job for its progress and results."),
+      h("p.muted", {}, "Unfinished jobs update live. Open a job for its progress and results. "
+        + "Calibrations are on the ", h("a", { href: "#/cameras" }, "Cameras"), " page."),
       note,
       jobs.length
         ? h("table.list", { "data-testid": "job-list" },

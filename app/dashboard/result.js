@@ -5,6 +5,7 @@
 import * as api from "./api.js";
 import * as charts from "./charts.js";
 import { cancelJob, pollJobs, progressCell } from "./jobs.js";
+import { comparePanel } from "./compare.js";
 import {
   elapsed, fmtDate, fmtNum, fmtSeconds, h, jobErrorBox, message, parseCsv, replace, shortId, statusBadge, TERMINAL,
 } from "./ui.js";
@@ -196,7 +197,7 @@ export async function renderResult(ctx, jobId) {
           + "(world Y points down, so the axis is reversed). Gaps are frames where a point was not tracked."),
         h("div.charts-2", {}, mainChart, twinChart),
         twinBox),
-      vehicleBox, tfaBox, summaryPanel(job, result), annotatedBox, downloads(job, result));
+      vehicleBox, tfaBox, comparePanel(job, ids), summaryPanel(job, result), annotatedBox, downloads(job, result));
 
     await drawDisplacement();
     drawTwin().catch((ex) => replace(twinBox, message("error", ex.message)));

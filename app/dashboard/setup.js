@@ -530,8 +530,11 @@ export async function renderSetup(ctx, videoId, query) {
   setFrame(0);
   changed();
 
+  // the camera profiles for the Lens group's picker
+  api.all("/cameras").then((profiles) => form.setProfiles(profiles)).catch(() => {});
+
   // earlier jobs, this video's first
-  api.all("/jobs").then((jobs) => {
+  api.all("/jobs?kind=analyze").then((jobs) => {
     jobs.sort((a, b) => (b.video_id === video.id) - (a.video_id === video.id));
     replace(reuseSelect, h("option", { value: "" }, jobs.length ? "Choose a job…" : "No earlier jobs"),
       jobs.map((j) => h("option", { value: j.id },

@@ -13,7 +13,8 @@ function fields(video) {
   const nyquist = video.fps / 2;
   const fMax = 30 < nyquist ? 30 : Math.max(1, Math.floor((nyquist - 0.5) * 10) / 10);
   const pinhole = (v) => v["camera.model"] === "pinhole";
-  const cam = (v) => v["camera.model"] !== "";
+  const cam = (v) => v["camera.model"] !== "" && v["camera.model"] !== "profile";
+  const profile = (v) => v["camera.model"] === "profile";
   const detect = (v) => v["vehicle.mode"] === "detect";
   const tfa = (v) => v["tfa.enabled"];
   const custom = (v) => v["tfa.enabled"] && v["tfa.params"] === "custom";
@@ -33,9 +34,13 @@ function fields(video) {
     { path: "tracking.refine", label: "Refinement", kind: "select", def: "anchor",
       options: [["anchor", "anchor: against the first frame (no drift)"], ["none", "none: frame to frame"]] },
 
-    { group: "camera", title: "Lens", summary: (v) => v["camera.model"] || "none: no lens correction" },
+    { group: "camera", title: "Lens",
+      summary: (v) => (profile(v) ? "camera profile" : v["camera.model"] || "none: no lens correction") },
     { path: "camera.model", label: "Lens model", kind: "select", def: "",
-      options: [["", "none: no lens correction"], ["pinhole", "pinhole (k1, k2, p1, p2, k3)"], ["fisheye", "fisheye (k1…k4)"]] },
+      options: [["", "none: no lens correction"], ["profile", "a camera profile (see Cameras)"],
+        ["pinhole", "pinhole (k1, k2, p1, p2, k3)"], ["fisheye", "fisheye (k1…k4)"]] },
+    { path: "camera.profile", label: "Camera profile", kind: "select", def: "", options: [], when: profile,
+      help: "Calibrated from a checkerboard clip; the job keeps a copy of its lens." },
     { path: "camera.fx", label: "fx (px)", kind: "number", def: "", when: cam },
     { path: "camera.fy", label: "fy (px)", kind: "number", def: "", when: cam },
     { path: "camera.cx", label: "cx (px)", kind: "number", def: (video.width - 1) / 2, when: cam },
@@ -166,7 +171,7 @@ export function specForm(video) {
       refine: v["tracking.refine"],
     };
     const model = v["camera.model"];
-    out.camera = model === "" ? null : {
+    out.camera = model === "" ? null : model === "profile" ? { profile: v["camera.profile"] } : {
       model,
       fx: num(v["camera.fx"]),
       fy: num(v["camera.fy"]),
@@ -214,7 +219,11 @@ export function specForm(video) {
     if (t.method === "klt" && t.window_px === undefined) set("tracking.window_px", 21);
     windowEdited = t.window_px !== undefined;
     const c = spec.camera;
-    if (c) {
+    if (c && c.profile !== undefined) {
+      set("camera.model", "profile");
+      pendingProfile = c.profile;
+      setProfiles(profiles);
+    } else if (c) {
       set("camera.model", c.model || "pinhole");
       for (const k of ["fx", "fy", "cx", "cy", "skew", "dist"]) if (c[k] !== undefined) set(`camera.${k}`, c[k]);
     }
@@ -243,6 +252,22 @@ export function specForm(video) {
     refresh();
   }
 
+  let pendingProfile = "";
+  let profiles = [];
+  /** The organisation's camera profiles (GET /api/v1/cameras) for the profile picker. */
+  function setProfiles(list) {
+    profiles = list;
+    const sel = inputs.get("camera.profile");
+    const current = pendingProfile || sel.value;
+    const label = (p) => `${p.name} · ${p.model} · RMS ${p.rms_px === null ? "–" : p.rms_px.toFixed(2)} px`;
+    sel.replaceChildren(...(list.length ? list.map((p) => h("option", { value: p.id }, label(p)))
+      : [h("option", { value: "" }, "(no camera profiles yet)")]));
+    if (list.some((p) => p.id === current)) {
+      sel.value = current;
+      pendingProfile = "";
+    }
+  }
+
   let pendingSignal = "";
   function setBridgeIds(ids) {
     const sel = inputs.get("tfa.signal");
@@ -259,6 +284,7 @@ export function specForm(video) {
     read,
     fill,
     setBridgeIds,
+    setProfiles,
     setVehicleMode: (mode) => { set("vehicle.mode", mode); refresh(); },
     vehicleMode: () => value("vehicle.mode"),
     onChange: (fn) => { listeners.push(fn); },

@@ -17,6 +17,7 @@ from app.models import Job
 from app.polling import etag_of, job_view_async, not_modified
 from app.problems import Problem, not_found, validation_problem
 from app.queue import enqueue_analysis
+from app.routes.cameras import resolve_profile
 from app.schemas import JobCreate, JobOut, PageOut
 from app.storage import ANNOTATED_VIDEO, job_key
 from pipeline.errors import SpecError
@@ -70,7 +71,7 @@ def create_job(
             [{"field": "video_id", "message": "no such video"}],
         )
     try:
-        spec = parse_spec(body.spec)
+        spec = resolve_profile(session, org.id, parse_spec(body.spec))  # {"profile": id} → its lens
         check_against_video(spec, VideoInfo(**video.info()))
     except SpecError as err:
         raise validation_problem(
@@ -108,13 +109,18 @@ def list_jobs(
     session: SessionDep,
     status: str | None = None,
     video_id: str | None = None,
+    kind: str | None = None,
     limit: Annotated[int, Query(ge=1, le=200)] = 50,
     offset: Annotated[int, Query(ge=0)] = 0,
 ) -> PageOut:
+    """The organisation's jobs, newest first; ``status``, ``video_id``, ``kind`` (``analyze`` or
+    ``calibrate``) filter them."""
     try:
-        page = repo.list_jobs(session, org.id, status=status, video_id=video_id, limit=limit, offset=offset)
+        page = repo.list_jobs(
+            session, org.id, status=status, video_id=video_id, kind=kind, limit=limit, offset=offset
+        )
     except ValueError as err:
-        raise validation_problem([("status", str(err))]) from err
+        raise validation_problem([("kind" if "kind" in str(err) else "status", str(err))]) from err
     return PageOut(
         items=[JobOut.model_validate(j) for j in page.items],
         total=page.total,
@@ -160,6 +166,13 @@ def cancel_job(job_id: str, org: OrgDep, session: SessionDep) -> Response:
 def _finished_result(session, org_id: str, job_id: str):
     job = _job(session, org_id, job_id)
     result = repo.get_result(session, org_id, job_id)
+    if result is None and job.kind == "calibrate":
+        raise Problem(
+            409,
+            "not-ready",
+            "No result",
+            f"a calibration job makes a camera profile, no result files: GET /api/v1/cameras?job_id={job_id}",
+        )
     if result is None:
         raise Problem(
             409, "not-ready", "No result", f"the job is {job.status}; results exist once it succeeded"

@@ -45,7 +45,7 @@ from app import db as dbmod
 from app import keys, sessions
 from app import repositories as repo
 from app.main import create_app
-from app.models import ApiKey, Job, JobResult, Video, WebSession
+from app.models import ApiKey, CameraProfile, Comparison, Job, JobResult, Video, WebSession
 from app.settings import Settings
 from app.storage import ANNOTATED_VIDEO, LocalStorage, job_key
 from pipeline import synth
@@ -328,13 +328,15 @@ def assert_problem(r: httpx.Response, status: int, type_: str | None = None) -> 
 
 PARAM = re.compile(r"{(\w+)(?::\w+)?}")
 # the path parameters this file knows how to fill; a route with another one fails the isolation tests
-KNOWN_PARAMS = {"video_id", "job_id", "k", "filename"}
+KNOWN_PARAMS = {"video_id", "job_id", "k", "filename", "camera_id", "comparison_id"}
 # routes without path parameters: their isolation is checked one by one below
 COLLECTION_ROUTES = {
     ("GET", "/api/v1/videos"),
     ("POST", "/api/v1/videos"),
     ("GET", "/api/v1/jobs"),
     ("POST", "/api/v1/jobs"),
+    ("GET", "/api/v1/cameras"),  # camera profiles (docs/CONTRACT-EXTENSIONS.md §4)
+    ("POST", "/api/v1/cameras"),
 }
 # the dashboard's sign-in (README, "Dashboard sessions"): no path parameters; isolation checked below and
 # in the session tests. Signing in is the one route whose credential is the body's key, not a header.
@@ -398,16 +400,46 @@ def call(api: Api, method: str, path: str, headers: dict[str, str]) -> httpx.Res
     return api.client.request(method, path, headers=headers, **kw)
 
 
+WORLD_CAMERA = {
+    "model": "pinhole",
+    "fx": 300.0,
+    "fy": 300.0,
+    "cx": 160.0,
+    "cy": 90.0,
+    "skew": 0.0,
+    "dist": [0.0] * 5,
+}
+
+
 @pytest.fixture
 def world(api: Api, clip: Clip) -> dict[str, Any]:
-    """Organisation A with a video and a finished job (all result files); organisation B, empty."""
+    """Organisation A with a video, a finished job (all result files), a camera profile and a comparison
+    of the job with a sensor record; organisation B, empty."""
     a, b = api.tenant(), api.tenant()
     video = api.video(a, clip.data)
     job = api.job(a, video["id"], clip.spec)
     api.finish(job["id"], clip.full_result_dir)
     annotated = job_key(a.org_id, job["id"], ANNOTATED_VIDEO)  # what a worker leaves in storage
     LocalStorage(api.settings.storage_dir).put_bytes(annotated, clip.data)
-    return {"a": a, "b": b, "video": video, "job": job}
+    with dbmod.session_scope(api.sessions) as s:  # what a calibration job and a comparison store
+        report = {"rms_px": 0.1, "views": [], "warnings": []}
+        camera = repo.create_camera_profile(s, a.org_id, name="world", camera=WORLD_CAMERA, report=report)
+        summary = {"lag_s": 0.0, "pairs": [{"point": "p4", "kind": "displacement", "rmse_mm": 0.1}]}
+        aligned = b"t_s,t_sensor_s,p4_dy_mm,LVDT1_mm\n0.0,0.0,0.0,0.0\n"
+        comparison = repo.create_comparison(
+            s, a.org_id, job["id"], request={"map": ["p4=LVDT1"]}, summary=summary, aligned_csv=aligned
+        )
+        ids = {"camera_id": camera.id, "comparison_id": comparison.id}
+    return {"a": a, "b": b, "video": video, "job": job, **ids}
+
+
+def world_ids(world: dict[str, Any]) -> tuple[dict[str, str], dict[str, str]]:
+    """The path parameters of organisation A's objects, and the same with random ids."""
+    mine = {"video_id": world["video"]["id"], "job_id": world["job"]["id"], "k": "0"}
+    mine |= {"filename": "displacement.csv", "camera_id": world["camera_id"]}
+    mine["comparison_id"] = world["comparison_id"]
+    random_ids = {k: secrets.token_hex(16) for k in ("video_id", "job_id", "camera_id", "comparison_id")}
+    return mine, {**mine, **random_ids}
 
 
 def test_routes_enumerated_from_the_app_match_openapi(api: Api) -> None:
@@ -424,8 +456,7 @@ def test_routes_enumerated_from_the_app_match_openapi(api: Api) -> None:
 
 def test_every_route_needs_a_valid_key(api: Api, world: dict[str, Any]) -> None:
     a = world["a"]
-    values = {"video_id": world["video"]["id"], "job_id": world["job"]["id"], "k": "0"}
-    values["filename"] = "displacement.csv"
+    values, _ = world_ids(world)
     with dbmod.session_scope(api.sessions) as s:
         org, revoked = keys.create_key(s, f"org-{secrets.token_hex(4)}")
         (row,) = keys.list_keys(s, org.id)
@@ -455,11 +486,11 @@ def test_every_route_needs_a_valid_key(api: Api, world: dict[str, Any]) -> None:
     assert api.count(Video) == 1 and api.count(Job) == 1
 
 
-def test_another_organisations_ids_answer_like_missing_ones(api: Api, world: dict[str, Any]) -> None:
+def test_another_organisations_ids_answer_like_missing_ones(
+    api: Api, world: dict[str, Any], clip: Clip
+) -> None:
     a, b = world["a"], world["b"]
-    mine = {"video_id": world["video"]["id"], "job_id": world["job"]["id"], "k": "0"}
-    mine["filename"] = "displacement.csv"
-    random_ids = {**mine, "video_id": secrets.token_hex(16), "job_id": secrets.token_hex(16)}
+    mine, random_ids = world_ids(world)
     routes = api_routes(api.app)
     plain = COLLECTION_ROUTES | SESSION_ROUTES
     unknown = [rt for rt in routes if not PARAM.search(rt[1]) and rt not in plain]
@@ -478,7 +509,7 @@ def test_another_organisations_ids_answer_like_missing_ones(api: Api, world: dic
             assert r.status_code == 200, (template, r.text[:300])
     assert api.client.get(f"/api/v1/jobs/{mine['job_id']}", headers=a.auth).json()["status"] == "succeeded"
     # the collections: B sees nothing of A, and cannot start a job on A's video
-    for path in ("/api/v1/videos", "/api/v1/jobs"):
+    for path in ("/api/v1/videos", "/api/v1/jobs", "/api/v1/cameras"):
         page = api.client.get(path, headers=b.auth).json()
         assert page["total"] == 0 and page["items"] == []
         assert api.client.get(path, headers=a.auth).json()["total"] == 1
@@ -487,10 +518,22 @@ def test_another_organisations_ids_answer_like_missing_ones(api: Api, world: dic
     for r in (theirs, missing):
         doc = assert_problem(r, 422, "validation-error")
         assert [e["field"] for e in doc["errors"]] == ["video_id"]
+    # nor calibrate a camera from A's clip, nor name A's camera profile in a spec
+    for video_id in (mine["video_id"], random_ids["video_id"]):
+        body = {"video_id": video_id, "board": "9x6", "square_mm": 25, "name": "x"}
+        doc = assert_problem(api.client.post("/api/v1/cameras", json=body, headers=b.auth), 422)
+        assert [e["field"] for e in doc["errors"]] == ["video_id"]
+    video_b = api.video(b, clip.data)
+    for camera_id in (mine["camera_id"], random_ids["camera_id"]):
+        spec = {**world["job"]["spec"], "camera": {"profile": camera_id}}
+        doc = assert_problem(api.create_job(b, video_b["id"], spec), 422, "validation-error")
+        assert [e["field"] for e in doc["errors"]] == ["spec.camera.profile"]
     assert mine["video_id"] not in json.dumps(api.client.get("/api/v1/jobs", headers=b.auth).json())
     by_video = api.client.get("/api/v1/jobs", params={"video_id": mine["video_id"]}, headers=b.auth).json()
     assert by_video["total"] == 0
-    assert api.count(Job, org_id=b.org_id) == 0 and api.count(Video, org_id=b.org_id) == 0
+    assert api.count(Job, org_id=b.org_id) == 0 and api.count(Video, org_id=b.org_id) == 1  # video_b
+    assert api.count(CameraProfile, org_id=b.org_id) == 0 and api.count(Comparison, org_id=b.org_id) == 0
+    assert api.count(CameraProfile) == 1 and api.count(Comparison) == 1  # A's, not deleted by B
     # the session route tells each key its own organisation
     assert api.client.get("/api/v1/session", headers=b.auth).json()["org_id"] == b.org_id
     assert api.client.get("/api/v1/session", headers=a.auth).json()["org_id"] == a.org_id
@@ -1268,6 +1311,17 @@ def test_cookie_requests_that_change_state_need_the_csrf_token(
         ("POST", "/api/v1/videos", {"content": clip.data, "headers": {"Content-Type": "video/mp4"}}),
         ("DELETE", f"/api/v1/videos/{video_id}", {}),
         ("DELETE", "/api/v1/session", {}),
+        (
+            "POST",
+            "/api/v1/cameras",
+            {"json": {"video_id": video_id, "board": "9x6", "square_mm": 25, "name": "x"}},
+        ),
+        ("DELETE", f"/api/v1/cameras/{world['camera_id']}", {}),
+        (
+            "POST",
+            f"/api/v1/jobs/{job_id}/comparisons",
+            {"files": {"file": ("s.csv", b"t,x\n"), "map": (None, "p4=x")}},
+        ),
     ]
     for method, path, kw in changes:
         for bad in ({}, {CSRF: ""}, {CSRF: "1"}, {CSRF: secrets.token_urlsafe(24)}, {CSRF: other_csrf}):
@@ -1275,6 +1329,7 @@ def test_cookie_requests_that_change_state_need_the_csrf_token(
             assert_problem(r, 403, "csrf-failed")
     # nothing changed, and the session lives
     assert api.count(Video) == 1 and api.count(Job) == 1 and api.count(WebSession) == 2
+    assert api.count(CameraProfile) == 1 and api.count(Comparison) == 1
     assert c.get(f"/api/v1/jobs/{job_id}").json()["status"] == "succeeded"
     # with the session's own token they work
     r = c.post("/api/v1/jobs", json={"video_id": video_id, "spec": clip.spec}, headers={CSRF: csrf})
@@ -1329,9 +1384,7 @@ def test_another_organisations_session_sees_nothing(api: Api, world: dict[str, A
     """The isolation of test_another_organisations_ids_answer_like_missing_ones, signed in with a cookie."""
     b = browser(api)
     csrf = sign_in(b, world["b"].key)
-    mine = {"video_id": world["video"]["id"], "job_id": world["job"]["id"], "k": "0"}
-    mine["filename"] = "displacement.csv"
-    random_ids = {**mine, "video_id": secrets.token_hex(16), "job_id": secrets.token_hex(16)}
+    mine, random_ids = world_ids(world)
     for method, template in api_routes(api.app):
         if not PARAM.search(template):
             continue
@@ -1339,7 +1392,7 @@ def test_another_organisations_session_sees_nothing(api: Api, world: dict[str, A
         missing = call(api_with(api, b), method, fill(template, random_ids), {CSRF: csrf})
         doc = assert_problem(theirs, 404)
         assert doc["title"] == assert_problem(missing, 404)["title"], (method, template)
-    for path in ("/api/v1/videos", "/api/v1/jobs"):
+    for path in ("/api/v1/videos", "/api/v1/jobs", "/api/v1/cameras"):
         assert b.get(path).json()["total"] == 0
     assert b.get("/api/v1/session").json()["org_id"] == world["b"].org_id
     assert api.count(Video) == 1 and api.count(Job) == 1

@@ -60,7 +60,7 @@ def test_migrations_directory_is_found() -> None:
     d = dbmod.migrations_dir()
     assert (d / "env.py").is_file() and (d / "script.py.mako").is_file()
     assert any(p.name.startswith("0001") for p in (d / "versions").glob("*.py"))
-    assert dbmod.head_revision() == "0002"  # 0002: the dashboard's sessions (app.sessions)
+    assert dbmod.head_revision() == "0003"  # 0002: the dashboard's sessions; 0003: cameras, comparisons
 
 
 def test_upgrade_builds_the_models_schema_and_is_idempotent(empty_db_url: str) -> None:

@@ -575,6 +575,120 @@ def test_another_organisation_sees_nothing(tab: Tab, served: Served, clip: Clip)
     assert [e for e in tab.errors() if "status of 404" not in e] == []
 
 
+# --- cameras and sensor comparisons (issue 7) -------------------------------------------------------------
+
+SENSOR_LAG_S = 0.25  # sensor time = vision time + lag
+
+
+def _sensor_record(displacement_csv: str, path: Path) -> Path:
+    """An LVDT and an accelerometer at p4 on the sensor's clock (200 Hz, shifted by SENSOR_LAG_S): the
+    job's own displacement, and its second derivative in m/s²."""
+    import numpy as np
+
+    rows = list(csv.DictReader(displacement_csv.splitlines()))
+    t = np.array([float(r["t_s"]) for r in rows])
+    y = np.array([float(r["p4_dy_mm"]) if r["p4_dy_mm"] else np.nan for r in rows])
+    ok = np.isfinite(y)
+    ts = np.arange(-0.5, t[-1] + 0.5, 1 / 200)
+    lvdt = np.interp(ts - SENSOR_LAG_S, t[ok], y[ok])
+    acc = np.gradient(np.gradient(lvdt, ts), ts) / 1000.0
+    with path.open("w") as fh:
+        fh.write("time[s],LVDT1[mm],ACC1[m/s^2]\n")
+        fh.writelines(f"{a:.5f},{b:.6f},{c:.6f}\n" for a, b, c in zip(ts, lvdt, acc, strict=True))
+    return path
+
+
+def test_cameras_page_and_sensor_comparison(
+    browser: Browser, served: Served, clip: Clip, tmp_path: Path
+) -> None:
+    from pipeline.synth_board import BoardConfig, render_board
+
+    tab = new_tab(browser)
+    page = tab.page
+    try:
+        board = render_board(
+            BoardConfig(width=320, height=240, fps=15.0, duration_s=2.0, board=(7, 5), square_mm=20.0),
+            tmp_path / "board",
+        )
+        with h.api_client(served.url, served.key) as c:  # a finished analysis to compare against
+            video = h.upload_raw(c, clip.path, "bridge.mp4")
+            job = h.create_job(c, video["id"], clip.spec)
+            h.poll_job(c, job["id"], h.succeeded, JOB_TIMEOUT_MS / 1000, lambda: served.proc.tail(60))
+            displacement = c.get(f"/api/v1/jobs/{job['id']}/displacement.csv").text
+        sign_in(tab, served.url, served.key)
+        board_id = upload(tab, board.clip)
+
+        # the Cameras page: a calibration that succeeds, and one with the wrong board size that fails
+        page.locator("nav a[data-nav=cameras]").click()
+        page.get_by_test_id("camera-form").wait_for()
+        for n, (name, size) in enumerate((("phone 1x", "7x5"), ("wrong board", "9x6")), start=1):
+            page.get_by_test_id("camera-video").select_option(board_id)
+            page.get_by_test_id("camera-board").fill(size)
+            page.get_by_test_id("camera-square").fill("20")
+            page.get_by_test_id("camera-name").fill(name)
+            page.get_by_test_id("calibrate").click()
+            page.wait_for_function(f"() => document.querySelectorAll('tr[data-job-id]').length === {n}")
+        row = page.locator("[data-testid=camera-list] tr[data-camera-id]")
+        row.first.wait_for(timeout=JOB_TIMEOUT_MS)
+        assert row.count() == 1 and "phone 1x" in row.first.inner_text()
+        rms = float(row.first.get_by_test_id("camera-rms").inner_text().split()[0])
+        assert 0 < rms < 0.3, rms
+        error = page.get_by_test_id("calibration-error")
+        error.wait_for(timeout=JOB_TIMEOUT_MS)
+        assert "no 9×6 checkerboard found" in error.inner_text()
+        profile_id = row.first.get_attribute("data-camera-id")
+        shot(page, "dashboard-cameras.png")
+
+        # the job set-up's Lens group picks the profile
+        page.goto(f"{served.url}/#/videos/{video['id']}/setup")
+        page.get_by_test_id("setup-frame").wait_for()
+        set_field(page, "camera.model", "profile")
+        page.wait_for_function(
+            f"() => [...document.querySelectorAll('[data-field=\"camera.profile\"] option')]"
+            f".some(o => o.value === '{profile_id}')"
+        )
+        set_field(page, "camera.profile", profile_id)
+        assert current_spec(page)["camera"] == {"profile": profile_id}
+
+        # a job's result page: compare with an LVDT and an accelerometer
+        page.goto(f"{served.url}/#/jobs/{job['id']}")
+        wait_results(page, compare=False)
+        panel = page.get_by_test_id("sensor-compare")
+        panel.scroll_into_view_if_needed()
+        record = _sensor_record(displacement, tmp_path / "sensors.csv")
+        page.get_by_test_id("compare-file").set_input_files(str(record))
+        page.get_by_test_id("compare-map").fill("p4=LVDT1, p4=ACC1")
+        page.get_by_test_id("compare-kinds").fill("ACC1=acceleration")
+        page.get_by_test_id("compare-submit").click()
+        result = panel.get_by_test_id("comparison-result").first
+        result.wait_for(timeout=60_000)
+        lag = float(result.get_by_test_id("comparison-lag").inner_text().split()[1])
+        assert abs(lag - SENSOR_LAG_S) <= 1 / 200 + 1e-9, lag
+        disp = result.get_by_test_id("comparison-displacement").inner_text()
+        assert "LVDT1" in disp and "p4" in disp
+        acc = result.get_by_test_id("comparison-acceleration").inner_text()
+        assert "ACC1" in acc and "Hz" in acc
+        # a bad record: the problem's message, nothing added
+        bad = tmp_path / "late.csv"
+        bad.write_text("time,LVDT1\n" + "".join(f"{100 + k / 100},{k}\n" for k in range(50)))
+        page.get_by_test_id("compare-file").set_input_files(str(bad))
+        page.get_by_test_id("compare-map").fill("p4=LVDT1")
+        page.get_by_test_id("compare-kinds").fill("")
+        page.get_by_test_id("compare-submit").click()
+        page.get_by_test_id("compare-error").wait_for()
+        assert "no overlap in time" in page.get_by_test_id("compare-error").inner_text()
+        assert panel.get_by_test_id("comparison-result").count() == 1
+        panel.scroll_into_view_if_needed()
+        shot(page, "dashboard-compare.png")
+        page.evaluate("() => document.querySelector('[data-testid=sensor-compare]').scrollIntoView()")
+        page.screenshot(path=str(ARTIFACTS / "dashboard-compare-panel.png"))
+        width = page.evaluate("() => document.documentElement.scrollWidth")
+        assert width <= DESKTOP["width"], f"the result page scrolls sideways: {width} px"
+        assert tab.errors((*NO_ANNOTATED_VIDEO_YET, r"status of 422")) == []  # 422: the bad record
+    finally:
+        page.context.close()
+
+
 @pytest.fixture(scope="module", autouse=True)
 def _keep_logs(served: Served) -> Iterator[None]:
     """The server's log beside the screenshots, for a reader of a failed run."""
