@@ -115,7 +115,11 @@ function metaList(v) {
     ["Uploaded", fmtDate(v.created_at)],
     ["SHA-256", v.sha256],
   ];
-  if (v.raw_deleted_at) rows.push(["Raw clip deleted", fmtDate(v.raw_deleted_at)]);
+  if (v.raw_deleted_at) {
+    rows.push(["Raw clip deleted", `${fmtDate(v.raw_deleted_at)} (retention policy; results are kept)`]);
+  } else if (v.raw_delete_after) {
+    rows.push(["Raw clip deleted after", `${fmtDate(v.raw_delete_after)} (retention policy; results are kept)`]);
+  }
   return h("dl.meta", { "data-testid": "video-meta" }, rows.map(([k, val]) => [h("dt", {}, k), h("dd", {}, val)]));
 }
 

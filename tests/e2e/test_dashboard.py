@@ -695,3 +695,15 @@ def _keep_logs(served: Served) -> Iterator[None]:
     yield
     ARTIFACTS.mkdir(exist_ok=True)
     shutil.copyfile(served.root / "serve.log", ARTIFACTS / "dashboard-serve.log")
+
+
+def test_video_page_says_when_its_clip_will_be_deleted(tab: Tab, served: Served, clip: Clip) -> None:
+    with h.api_client(served.url, served.key) as c:
+        video = h.upload_raw(c, clip.path, "retention.mp4")
+    page = tab.page
+    sign_in(tab, served.url, served.key)
+    page.goto(f"{served.url}/#/videos/{video['id']}")
+    meta = page.get_by_test_id("video-meta")
+    meta.wait_for()
+    assert "Raw clip deleted after" in meta.inner_text(), meta.inner_text()
+    assert tab.errors() == []
