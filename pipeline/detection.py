@@ -37,6 +37,25 @@ PAD_VALUE = 114
 """Grey level of the letterbox padding (Ultralytics)."""
 DEFAULT_INPUT_SIZE = 640
 """Input side, px, when the model's input is dynamic and its metadata has no ``imgsz``."""
+MODELS_DIR = Path(__file__).resolve().parent / "models"
+"""Models shipped with the package."""
+DEFAULT_WHEEL_MODEL = MODELS_DIR / "wheels.onnx"
+"""The default wheel detector (``vehicle.model: "default"``, CONTRACT §2); model card ``wheels.md``."""
+
+
+def default_wheel_model_path() -> Path:
+    """The shipped wheel model: one class ``wheel``, YOLOv5 layout, trained on synth renders only
+    (``pipeline/models/wheels.md``). InputError if the package was installed without it."""
+    if not DEFAULT_WHEEL_MODEL.is_file():
+        raise InputError(f"the default wheel model is not installed ({DEFAULT_WHEEL_MODEL})")
+    return DEFAULT_WHEEL_MODEL
+
+
+def resolve_model_path(model: str | Path) -> Path:
+    """``"default"`` → :func:`default_wheel_model_path`; anything else is a path to an ``.onnx`` file."""
+    if isinstance(model, str) and model == "default":
+        return default_wheel_model_path()
+    return Path(model).expanduser()
 
 
 @dataclass(frozen=True, slots=True)
@@ -169,7 +188,8 @@ class YoloDetector:
     Parameters
     ----------
     model_path
-        The ``.onnx`` file: one image input ``[1, 3, H, W]`` (static or dynamic), raw output first.
+        The ``.onnx`` file: one image input ``[1, 3, H, W]`` (static or dynamic), raw output first; or
+        ``"default"``, the shipped wheel model (:func:`default_wheel_model_path`).
     classes
         Keep only these classes (names as in the model, or ids); None keeps all. The score of a box is
         then its best score among these classes.
@@ -183,6 +203,9 @@ class YoloDetector:
         At most this many boxes per image, best first.
     pad
         Letterbox padding: ``"centre"`` (Ultralytics' predictor) or ``"bottom_right"``.
+    input_size
+        Network input (height, width), px, for a model whose input is dynamic (e.g. a smaller one for a crop
+        of the deck); None: the model's static size, else its ``imgsz`` metadata, else 640 × 640.
     """
 
     def __init__(
@@ -195,10 +218,11 @@ class YoloDetector:
         threads: int | None = None,
         max_detections: int = 300,
         pad: str = "centre",
+        input_size: tuple[int, int] | None = None,
     ):
         import onnxruntime as ort
 
-        self.model_path = Path(model_path)
+        self.model_path = resolve_model_path(model_path)
         if not 0.0 < min_confidence <= 1.0:
             raise InputError(f"min_confidence must be in (0, 1], got {min_confidence}")
         if not 0.0 < iou <= 1.0:
@@ -242,6 +266,16 @@ class YoloDetector:
         meta = self.session.get_modelmeta().custom_metadata_map
         self.input_size = self._input_size(inp.shape[2:], meta.get("imgsz"))
         """Network input (height, width), px."""
+        if input_size is not None:
+            hw = tuple(int(v) for v in input_size)
+            fixed = [d for d in inp.shape[2:] if isinstance(d, int) and d > 0]
+            if len(hw) != 2 or min(hw) < 1:
+                raise InputError(f"input_size must be (height, width) > 0, got {input_size}")
+            if fixed and hw != self.input_size:
+                raise InputError(
+                    f"{self.model_path}: input is fixed at {list(self.input_size)}, cannot use {list(hw)}"
+                )
+            self.input_size = (hw[0], hw[1])
         self.output_name = self.session.get_outputs()[0].name
 
         names = parse_names(meta.get("names"))

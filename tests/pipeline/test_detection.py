@@ -1,4 +1,5 @@
-"""YoloDetector: a real YOLOv8n export on bus.jpg, and tiny hand-built ONNX models with known outputs.
+"""YoloDetector: a real YOLOv8n export on bus.jpg, the project's own wheel model (YOLOv5 layout) on synth
+renders, and tiny hand-built ONNX models with known outputs.
 
 The tiny models are written directly in ONNX's protobuf wire format (no ``onnx`` package needed): one
 image input, one constant raw output (plus 0 × the input's mean, so the input is really consumed).
@@ -13,7 +14,16 @@ import cv2
 import numpy as np
 import pytest
 
-from pipeline.detection import Detection, YoloDetector, letterbox, parse_names, physical_cores
+from pipeline.detection import (
+    DEFAULT_WHEEL_MODEL,
+    Detection,
+    YoloDetector,
+    default_wheel_model_path,
+    letterbox,
+    parse_names,
+    physical_cores,
+    resolve_model_path,
+)
 from pipeline.errors import InputError
 
 DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data"
@@ -319,3 +329,143 @@ def test_yolov8n_on_bus_centred_padding():
     _match(dets, [t for t in BUS_TABLE if t[0] == "bus"], tol_px=20)  # the bus touches the padding
     persons = YoloDetector(YOLO, classes=["person"]).detect(cv2.imread(str(BUS)))
     assert [d.class_name for d in persons] == ["person"] * 3
+
+
+# -- the project's own wheel model (YOLOv5 layout) ---------------------------------------------------------
+
+
+def _truth_boxes_xyxy(scene, k: int) -> np.ndarray:
+    """synth's wheel boxes of frame k as x1, y1, x2, y2 in the detector's pixel-corner convention."""
+    b = scene.wheel_box[k]
+    return np.c_[b[:, :2] + 0.5, b[:, :2] + 0.5 + b[:, 2:]]
+
+
+def _iou(a, b) -> float:
+    lo, hi = np.maximum(a[:2], b[:2]), np.minimum(a[2:], b[2:])
+    inter = float(np.prod(np.clip(hi - lo, 0, None)))
+    return inter / (float(np.prod(a[2:] - a[:2])) + float(np.prod(b[2:] - b[:2])) - inter)
+
+
+def test_default_resolves_to_the_shipped_wheel_model():
+    path = default_wheel_model_path()
+    assert path == DEFAULT_WHEEL_MODEL and path.is_file() and path.parent.name == "models"
+    assert (path.parent / "wheels.md").is_file()  # its model card
+    assert resolve_model_path("default") == path
+    assert resolve_model_path("other.onnx") == Path("other.onnx")
+    det = YoloDetector("default")
+    assert det.model_path == path
+    assert det.class_names == {0: "wheel"} and det.input_size == (384, 640)
+    assert 0.5e6 < path.stat().st_size < 10e6
+
+
+@pytest.mark.parametrize(("seed", "size"), [(7, (1920, 1080)), (8, (1280, 720))])
+def test_shipped_model_finds_the_wheels_of_a_fresh_synth_frame(seed, size):
+    """The YOLOv5 layout on the project's own model: both wheels of a render it was not trained on."""
+    from pipeline import synth
+
+    cfg = synth.scenario_config(
+        "handheld", seed=seed, width=size[0], height=size[1], fps=10.0, bridge={"ambient_rms_mm": 0.0}
+    )
+    scene = synth.Scene(cfg)
+    vis = (scene.wheel_box[..., 0] > 0) & (scene.wheel_box[..., 0] + scene.wheel_box[..., 2] < scene.W - 1)
+    k = int(np.flatnonzero(vis.all(axis=1))[len(np.flatnonzero(vis.all(axis=1))) // 2])
+    det = YoloDetector("default", classes=["wheel"])
+    dets = det.detect(scene.render_frame(k))
+    assert det.layout == "v5"
+    assert all(d.class_name == "wheel" for d in dets)
+    boxes = [np.array(d.box_xyxy) for d in dets]
+    for truth in _truth_boxes_xyxy(scene, k):
+        assert boxes, "no detection"
+        best = max(_iou(truth, b) for b in boxes)
+        assert best >= 0.5, (truth, dets)
+    assert len(dets) <= 3
+
+
+def test_input_size_for_dynamic_models(tmp_path):
+    rows, expected = _rows()
+    dyn = write_const_model(tmp_path / "dyn.onnx", rows[None], input_hw=("h", "w"), metadata=META)
+    assert YoloDetector(dyn, input_size=(64, 64)).input_size == (64, 64)
+    assert YoloDetector(dyn, input_size=(32, 96)).input_size == (32, 96)
+    _check(YoloDetector(dyn, input_size=(64, 64)).detect(FRAME), expected)
+    static = write_const_model(tmp_path / "static.onnx", rows[None], metadata=META)
+    assert YoloDetector(static, input_size=(64, 64)).input_size == (64, 64)
+    with pytest.raises(InputError, match="fixed at"):
+        YoloDetector(static, input_size=(32, 64))
+    with pytest.raises(InputError, match="input_size"):
+        YoloDetector(dyn, input_size=(0, 64))
+
+
+# -- the training data generator (no torch needed) -------------------------------------------------------
+
+
+def test_training_renders_keep_synth_default_and_exact_wheel_boxes():
+    from dataclasses import replace
+
+    from pipeline import synth
+    from training.wheels_data import VariedScene, VehicleLook, crop_sample, frame_boxes
+
+    cfg = synth.scenario_config(
+        "static",
+        width=640,
+        height=360,
+        fps=10.0,
+        duration_s=3.0,
+        noise_sigma=0.0,
+        bridge={"ambient_rms_mm": 0.0},
+    )
+    plain, varied = synth.Scene(cfg), VariedScene(cfg)
+    for k in (8, 15):
+        assert np.array_equal(plain.render_frame(k), varied.render_frame(k))  # the default look is synth's
+    green = (0, 255, 0)
+    varied.look = replace(VehicleLook(), tyre_bgr=green, rim_bgr=green, spoke_bgr=green, hub_bgr=green)
+    k = 15
+    frame = varied.render_frame(k)
+    truth = frame_boxes(varied, k)
+    rng = np.random.default_rng(3)
+    n_checked = 0
+    for _ in range(6):
+        img, boxes = crop_sample(frame, truth, rng, size=128, zoom_range=(1.0, 1.0))  # 640×360: scale 1
+        assert img.shape == (128, 128, 3) and boxes.shape[1] == 4
+        assert (boxes >= 0).all() and (boxes <= 128).all()
+        cover = np.clip(img[..., 1].astype(float) - img[..., [0, 2]].max(axis=-1), 0, None) / 255.0
+        mask = cover >= 0.5  # pixels at least half covered by the (green) wheel
+        for x1, y1, x2, y2 in boxes:
+            if x1 <= 0.5 or y1 <= 0.5 or x2 >= 127.5 or y2 >= 127.5:
+                continue  # cut by the crop
+            m = mask[int(y1) - 2 : int(y2) + 3, int(x1) - 2 : int(x2) + 3]
+            ys, xs = np.nonzero(m)
+            got = np.array([xs.min(), ys.min(), xs.max() + 1, ys.max() + 1]) + [int(x1) - 2, int(y1) - 2] * 2
+            assert np.allclose(got, [x1, y1, x2, y2], atol=1.25), (got, (x1, y1, x2, y2))  # AA fringe
+            win = np.zeros_like(mask)
+            win[int(y1) - 2 : int(y2) + 3, int(x1) - 2 : int(x2) + 3] = True
+            g = cover * win
+            yy, xx = np.mgrid[: g.shape[0], : g.shape[1]] + 0.5  # pixel centres, corner convention
+            centroid = np.array([(g * xx).sum(), (g * yy).sum()]) / g.sum()
+            assert np.allclose(centroid, [(x1 + x2) / 2, (y1 + y2) / 2], atol=0.5), centroid
+            n_checked += 1
+    assert n_checked >= 2
+
+
+def test_training_export_is_the_yolov5_layout_the_detector_reads(tmp_path):
+    """WheelNet → ONNX (training.train_wheels.export_onnx): the raw output equals PyTorch's decoding and
+    the detector reads it as YOLOv5 with the names metadata. Needs the ``train`` extra."""
+    torch = pytest.importorskip("torch")
+    pytest.importorskip("onnx")
+    from training.train_wheels import export_onnx
+    from training.wheels_model import ExportWrapper, WheelNet
+
+    torch.manual_seed(0)
+    net = WheelNet(width=8).eval()
+    path = tmp_path / "tiny.onnx"
+    export_onnx(net, path, input_hw=(64, 96))
+    det = YoloDetector(path, min_confidence=0.01)
+    assert det.class_names == {0: "wheel"} and det.input_size == (64, 96)
+    x = np.random.default_rng(0).random((1, 3, 64, 96), dtype=np.float32)
+    raw = det.session.run(None, {det.input_name: x})[0]
+    with torch.no_grad():
+        ref = ExportWrapper(net)(torch.from_numpy(x)).numpy()
+    n = 2 * (64 // 8) * (96 // 8) + 2 * (64 // 16) * (96 // 16)
+    assert raw.shape == ref.shape == (1, n, 6)
+    np.testing.assert_allclose(raw, ref, rtol=1e-4, atol=1e-3)
+    det.detect(np.zeros((48, 80, 3), np.uint8))
+    assert det.layout == "v5"
