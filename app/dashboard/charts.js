@@ -134,7 +134,9 @@ export async function spectrogramChart(el, sg, { method, signal }) {
 
 /** Fit a chart to its container again (after the container changed size). */
 export function resize(el) {
-  if (window.Plotly && el && el.data) window.Plotly.Plots.resize(el);
+  // only a chart still on the page and displayed (plotly rejects others: the user may have moved on)
+  if (!window.Plotly || !el || !el.data || !el.isConnected || el.offsetParent === null) return;
+  window.Plotly.Plots.resize(el).catch(() => {});
 }
 
 export function purge(el) {
