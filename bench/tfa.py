@@ -5,7 +5,8 @@
 2. exactness of the reassignment (impulse, tone, chirp);
 3. the seed's Eq. 21 signal: Rényi R₃ and ridge RMSE beside ALGORITHMS §5's numbers;
 4. the closed-form VBI frequencies against ``scipy.linalg.eigh`` (2-DOF, two axles, 5 modes);
-5. end to end on synthetic clips (``static``, ``handheld``; 640×360, 30 fps, 6 s, seed 1, as the tests).
+5. end to end on synthetic clips (``static``, ``handheld``; 640×360, 30 fps, 6 s, seed 1, as the tests),
+   and the same over seeds 1..N (``--seeds N``, default 5; ``--only-seeds`` runs just that).
 
 Peak memory is the peak of Python/numpy allocations (``tracemalloc``) during the call, so the C package's
 own FFTW buffers are not in it (its output array is).
@@ -46,6 +47,27 @@ def measure(fn, repeat: int = 3) -> tuple[float, float, object]:
     return best, peak, out
 
 
+def peak_mb(fn) -> float:
+    """Peak traced memory (MB) of one call of ``fn``."""
+    return measure(fn, 0)[1]
+
+
+def side_by_side(fns: dict[str, object], repeat: int) -> tuple[dict[str, float], dict[str, float]]:
+    """Median wall time (s) of each callable over ``repeat`` rounds, each round calling all of them one
+    after the other, and the median over rounds of each one's time divided by the first one's: on a
+    shared, loaded machine the ratio of calls made side by side is steadier than either time."""
+    times: dict[str, list[float]] = {k: [] for k in fns}
+    for _ in range(repeat):
+        for k, fn in fns.items():
+            t0 = time.perf_counter()
+            fn()
+            times[k].append(time.perf_counter() - t0)
+    first = np.array(next(iter(times.values())))
+    med = {k: float(np.median(v)) for k, v in times.items()}
+    ratio = {k: float(np.median(np.array(v) / first)) for k, v in times.items()}
+    return med, ratio
+
+
 def table(title: str, header: list[str], rows: list[list]) -> None:
     print(f"\n### {title}\n")
     print("| " + " | ".join(header) + " |")
@@ -79,19 +101,36 @@ def bench_package(quick: bool) -> None:
             eq.append([n, k, f"{lo}..{hi}", float(np.abs(ours - ref).max() / np.abs(ref).max())])
             del ref, ours
         w = tfa.Window(0.5, 0.0, 1.0)
-        rep = 1 if quick else 3
-        tp, mp, _ = measure(lambda x=x, lo=lo, hi=hi: pkg.st(x, lo, hi), rep)
-        ts, ms, _ = measure(
-            lambda x=x, g=grid: tfa.transform(x, fs, f_lo, f_hi, "st", grid=g, reassign_frequency=False), rep
-        )
-        tm, mm, _ = measure(
-            lambda x=x, g=grid, w=w: tfa.transform(
+        fns = {
+            "pkg": lambda x=x, lo=lo, hi=hi: pkg.st(x, lo, hi),
+            "st": lambda x=x, g=grid: tfa.transform(
+                x, fs, f_lo, f_hi, "st", grid=g, reassign_frequency=False
+            ),
+            "mst": lambda x=x, g=grid, w=w: tfa.transform(
                 x, fs, f_lo, f_hi, "mst", w, grid=g, reassign_frequency=False
             ),
-            rep,
+            "rmst": lambda x=x, g=grid, w=w: tfa.transform(x, fs, f_lo, f_hi, "rmst", w, grid=g),
+        }
+        rep = 1 if quick else (9 if n < 10000 else 5)
+        med, ratio = side_by_side(fns, rep)
+        mem = {k: peak_mb(fn) for k, fn in fns.items()}
+        rows.append(
+            [
+                n,
+                f"{hi - lo + 1}×{n}",
+                rep,
+                med["pkg"],
+                med["st"],
+                med["mst"],
+                med["rmst"],
+                ratio["mst"],
+                ratio["rmst"],
+                mem["pkg"],
+                mem["st"],
+                mem["mst"],
+                mem["rmst"],
+            ]
         )
-        tr, mr, _ = measure(lambda x=x, g=grid, w=w: tfa.transform(x, fs, f_lo, f_hi, "rmst", w, grid=g), rep)
-        rows.append([n, f"{hi - lo + 1}×{n}", tp, ts, tm, tr, tm / tp, tr / tp, mp, ms, mm, mr])
     table(
         "Equality with `stockwell.st` (analytic signal, its grid; max |ours − pkg| / max |pkg|)",
         ["N", "package gamma", "bins", "max rel diff"],
@@ -123,6 +162,7 @@ def bench_package(quick: bool) -> None:
         [
             n2,
             f"{g2.rows.size}×{g2.n_cols} (pkg: {full_rows}×{n2})",
+            1,
             tp8 * full_rows / few,
             ts,
             tm,
@@ -136,12 +176,14 @@ def bench_package(quick: bool) -> None:
         ]
     )
     table(
-        "Time (s, best of 3) and peak memory (MB) against `stockwell.st` on the same grid (fs 1 kHz, "
-        "0.5–30 Hz; last row 10 min at 2 kHz: the package's time is extrapolated from 8 rows and its memory "
-        "is its output's size — it cannot run that grid)",
+        "Time (s, median of the rounds) and peak memory (MB) against `stockwell.st` on the same grid "
+        "(fs 1 kHz, 0.5–30 Hz; each round runs the four side by side, the ratios are medians over the rounds "
+        "of the per-round ratios; last row 10 min at 2 kHz, one call each: the package's time is "
+        "extrapolated from 8 rows and its memory is its output's size — it cannot run that grid)",
         [
             "N",
             "grid",
+            "rounds",
             "pkg s",
             "ST s",
             "MST s",
@@ -259,42 +301,83 @@ def bench_closed_form() -> None:
     )
 
 
-def bench_e2e() -> None:
+def e2e_errors(scenario: str, seed: int) -> tuple[float, float, float, float]:
+    """One synthetic clip (640×360, 30 fps, 6 s) through ``analyze`` with ``tfa`` on p4 (RMST, auto,
+    3–7 Hz): the median and 90th percentile of |ridge − model_hz| / model_hz while the vehicle's midpoint is
+    on the span, the median of the same on the exact truth (no video), and the tfa time (s)."""
     from pipeline import synth
     from pipeline.analysis import analyze
 
-    rows = []
-    for scenario, bound in (("static", 0.03), ("handheld", 0.05)):
-        d = Path(tempfile.mkdtemp(prefix=f"tfa-{scenario}-"))
+    with tempfile.TemporaryDirectory(prefix=f"tfa-{scenario}-{seed}-") as tmp:
+        d = Path(tmp)
         synth.render(
-            synth.scenario_config(scenario, width=640, height=360, fps=30.0, duration_s=6.0, seed=1), d
+            synth.scenario_config(scenario, width=640, height=360, fps=30.0, duration_s=6.0, seed=seed), d
         )
         spec = json.loads((d / "spec.json").read_text())
         spec["tfa"] = {"signal": "p4", "method": "rmst", "f_min_hz": 3.0, "f_max_hz": 7.0}
         res = analyze(d / "clip.mp4", spec)
-        sp = res.spectrogram
-        x = spec["vbi_model"]["speed_mm_s"] * (sp.t_s - spec["vbi_model"]["entry_s"])
-        on = (x >= 0) & (x <= spec["vbi_model"]["span_mm"])
-        rel = np.abs(sp.ridge_hz - sp.model_hz[0])[on] / sp.model_hz[0][on]
         truth = synth.load_truth(d / "truth.csv")
-        out = tfa.analyse_signal(
-            np.interp(sp.t_s, truth["t_s"], truth["p4_dy_mm"]), res.tfa["fs_hz"], 3.0, 7.0
-        )
-        rel_truth = np.abs(out.ridge.f_hz - sp.model_hz[0])[on] / sp.model_hz[0][on]
-        rows.append(
-            [
-                scenario,
-                float(np.median(rel)),
-                float(np.percentile(rel, 90)),
-                float(np.median(rel_truth)),
-                bound,
-                res.timings_s["tfa"],
-            ]
-        )
+    sp = res.spectrogram
+    x = spec["vbi_model"]["speed_mm_s"] * (sp.t_s - spec["vbi_model"]["entry_s"])
+    on = (x >= 0) & (x <= spec["vbi_model"]["span_mm"])
+    rel = np.abs(sp.ridge_hz - sp.model_hz[0])[on] / sp.model_hz[0][on]
+    out = tfa.analyse_signal(np.interp(sp.t_s, truth["t_s"], truth["p4_dy_mm"]), res.tfa["fs_hz"], 3.0, 7.0)
+    rel_truth = np.abs(out.ridge.f_hz - sp.model_hz[0])[on] / sp.model_hz[0][on]
+    return (
+        float(np.median(rel)),
+        float(np.percentile(rel, 90)),
+        float(np.median(rel_truth)),
+        float(res.timings_s["tfa"]),
+    )
+
+
+TARGETS = {"static": 0.03, "handheld": 0.05}
+"""Median relative error of the mode-1 ridge during the crossing (issue 4)."""
+
+
+def bench_e2e() -> None:
+    rows = []
+    for scenario, bound in TARGETS.items():
+        med, p90, med_truth, t_tfa = e2e_errors(scenario, 1)
+        rows.append([scenario, med, p90, med_truth, bound, t_tfa])
     table(
         "End to end: ridge of mode 1 (RMST, auto, 3–7 Hz, p4 at midspan) against the closed form during the "
         "crossing (640×360, 30 fps, 6 s, seed 1)",
         ["scenario", "median rel err", "90th pct", "median on the exact truth", "target", "tfa s"],
+        rows,
+    )
+
+
+def bench_seed_sweep(seeds: int) -> None:
+    """The end-to-end error of :func:`bench_e2e` for seeds 1..``seeds`` of both scenarios."""
+    rows = []
+    for scenario, bound in TARGETS.items():
+        errs = [e2e_errors(scenario, seed) for seed in range(1, seeds + 1)]
+        med = [e[0] for e in errs]
+        truth = [e[2] for e in errs]
+        rows.append(
+            [
+                scenario,
+                " ".join(f"{v:.3f}" for v in med),
+                float(np.median(med)),
+                float(max(med)),
+                " ".join(f"{v:.3f}" for v in truth),
+                float(np.median(truth)),
+                bound,
+            ]
+        )
+    table(
+        f"Seed sweep: median rel err of the mode-1 ridge during the crossing, seeds 1–{seeds} (as the end to "
+        "end table; 'exact truth': the same analysis of the simulated p4 displacement, no video)",
+        [
+            "scenario",
+            "clip, per seed",
+            "median over seeds",
+            "worst seed",
+            "exact truth, per seed",
+            "median over seeds",
+            "target",
+        ],
         rows,
     )
 
@@ -305,12 +388,21 @@ def main() -> None:
     ap.add_argument(
         "--skip-e2e", action="store_true", help="skip the synthetic clips (rendering takes a while)"
     )
+    ap.add_argument(
+        "--seeds", type=int, default=5, help="seed sweep of the clips over seeds 1..N (0: skip; default 5)"
+    )
+    ap.add_argument("--only-seeds", action="store_true", help="run only the seed sweep")
     args = ap.parse_args()
+    if args.only_seeds:
+        bench_seed_sweep(args.seeds)
+        return
     bench_exactness()
     bench_eq21()
     bench_closed_form()
     if not args.skip_e2e:
         bench_e2e()
+        if args.seeds > 0:
+            bench_seed_sweep(args.seeds)
     bench_package(args.quick)
 
 

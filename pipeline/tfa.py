@@ -20,7 +20,11 @@ How the cost stays bounded (see :func:`make_grid`):
   folded onto a time grid of ``step`` input samples before one short inverse FFT. That is exactly the
   transform of the record ideally low-passed and decimated to fs/step (no FIR ripple or delay): the
   columns are exact samples of the full-rate transform;
-- **chunks**: rows are processed in blocks of bounded memory; only the F×T outputs are kept.
+- **chunks**: rows are processed in blocks of bounded memory; only the F×T outputs are kept;
+- **reassignment at little extra cost**: one more inverse FFT per row (SN, the spectrum weighted by ν,
+  gives both t̂ and f̂ for a Gaussian window), S̄ straight from a forward FFT of the conjugated row
+  spectrum, no complex division (SN·S̄/|S|²), the per-cell arithmetic in cache-sized tiles with reused
+  buffers, and one ``np.bincount`` for the whole RMST (:func:`transform`).
 """
 
 from __future__ import annotations
@@ -43,10 +47,18 @@ PAD_SIGMAS = 4.0
 """Default zero padding, in units of the widest window σ(f_min) (leakage e^{−8} ≈ 3e-4 at the ends)."""
 MAX_ROWS = 400
 MAX_COLS = 4096
-CHUNK_BYTES = 32 << 20
-"""Rough memory budget of one block of rows (complex work arrays), bytes."""
+CHUNK_BYTES = 4 << 20
+"""Rough memory budget of one block of rows (complex work arrays), bytes: small enough that a block's
+transform is still in the CPU's cache when its per-cell arithmetic runs."""
 REASSIGN_FLOOR = 1e-6
-"""RMST skips |S|² below this fraction of the largest |S|² seen so far."""
+"""RMST skips |S|² below this fraction of the largest |S|² so far (rows are done from f_min up, in
+blocks)."""
+_TINY = float(np.finfo(np.float64).tiny)
+BINCOUNT_CELLS = 4 << 20
+"""RMST grids up to this many cells scatter with one ``np.bincount`` (an index per cell, 8 bytes each);
+larger ones with ``np.add.at`` block by block (slower per cell, no F×T index array)."""
+TILE_CELLS = 8192
+"""Cells per tile of the reassignment arithmetic (its float64 temporaries stay in the CPU's cache)."""
 
 
 # ----------------------------------------------------------------------------------------------
@@ -237,6 +249,17 @@ class _Spectrum:
         else:
             self.X = sfft.fft(np.asarray(x, dtype=np.complex128), n_fft)
 
+    def at(self, bins: np.ndarray) -> np.ndarray:
+        """X at any signed bins (int array), complex, new array."""
+        N = self.n_fft
+        k = bins % N
+        if not self.real:
+            return self.X[k]
+        neg = k > N // 2  # bin k > N/2 is conj(X[N − k])
+        v = self.X[np.where(neg, N - k, k)]
+        np.conjugate(v, out=v, where=neg)
+        return v
+
     def take(self, a: int, b: int) -> np.ndarray:
         """X at the consecutive signed bins a, a+1, …, b − 1 (any sign, b − a ≤ n_fft), complex, new array."""
         N = self.n_fft
@@ -264,18 +287,27 @@ class _Spectrum:
 
 @dataclass
 class _Block:
-    """Transform values of one block of rows at every column: ``S`` and (if asked) ``S_T`` (s·units)."""
+    """Transform values of one block of rows at every column: ``SC``, the complex conjugate of S (what the
+    reassignment needs: S_T/S = S_T·S̄/|S|²), and (if asked) ``SN``, the transform with the row's spectrum
+    weighted by its signed offset frequency ν (Hz·units). The transform with window t·w is
+    S_T = i·2πσ²·SN, so S_T/S = i·2πσ²·SN/S and the reassignment reads f̂ = f + Re(SN/S),
+    t̂ = τ − 2πσ²·Im(SN/S). The arrays are views of work buffers reused by the next block: copy to keep."""
 
     rows: slice
-    S: np.ndarray
-    ST: np.ndarray | None
+    SC: np.ndarray
+    SN: np.ndarray | None
 
 
 def _blocks(
     x: np.ndarray | _Spectrum, grid: Grid, window: Window, with_time: bool, workers: int | None
 ) -> Iterator[_Block]:
-    """S (and S_T, the transform with window t·w) on ``grid``, one block of rows at a time; ``x`` is the
-    record or its :class:`_Spectrum` (of length ``grid.n_fft``)."""
+    """S̄ (and SN, see :class:`_Block`) on ``grid``, one block of rows at a time; ``x`` is the record or
+    its :class:`_Spectrum` (of length ``grid.n_fft``). S̄ is the forward FFT of the conjugated row
+    spectrum, scaled by 1/M (exactly the conjugate of the inverse FFT, at no extra cost).
+
+    Rows whose Gaussian support fits in one period of the output (no folding: every row of the
+    ``stockwell`` grid, the low rows of a decimated one) are filled all at once by fancy indexing; the
+    others row by row, folding their spectrum onto the decimated time grid."""
     spec = x if isinstance(x, _Spectrum) else _Spectrum(x, grid.n_fft)
     M, T, N = grid.m_cols, grid.n_cols, grid.n_fft
     fs = grid.fs_hz
@@ -283,41 +315,69 @@ def _blocks(
     # half-support in bins: |ν| ≤ GAUSS_CUT·s_ν, s_ν = 1/(2πσ)
     half = np.ceil(GAUSS_CUT / (2 * np.pi * sig) * N / fs).astype(np.int64)
     full = 2 * half + 1 >= N
+    k_lo = np.where(full, N // 2, half)  # offsets −k_lo … k_hi around each row's bin
+    k_hi = np.where(full, N - N // 2 - 1, half)
+    unfolded = k_lo + k_hi + 1 <= M
+    a_gauss = 2 * np.pi**2 * (sig * fs / N) ** 2  # G[m] = exp(−a·m²), m in bins
+    scale = 1.0 / grid.step  # folding onto every step-th sample: the inverse FFT of length M, not N
     per_row = 16 * (M * (3 if with_time else 2)) + 48 * np.minimum(2 * half + 1, N)
     F = grid.rows.size
+    blocks: list[tuple[int, int]] = []
     start = 0
     while start < F:
         stop, budget = start, 0
         while stop < F and (stop == start or budget + per_row[stop] <= CHUNK_BYTES):
             budget += per_row[stop]
             stop += 1
+        blocks.append((start, stop))
+        start = stop
+    nb_max = max(b - a for a, b in blocks)
+    Ybuf = np.empty((nb_max, M), np.complex128)
+    YNbuf = np.empty((nb_max, M), np.complex128) if with_time else None
+    for start, stop in blocks:
         nb = stop - start
-        Y = np.zeros((nb, M), np.complex128)
-        YT = np.zeros((nb, M), np.complex128) if with_time else None
-        for i in range(nb):
-            r = start + i
-            k = N // 2 if full[r] else int(half[r])
-            m_hi = N - N // 2 - 1 if full[r] else k
+        Y = Ybuf[:nb]
+        Y.fill(0)
+        YN = None
+        if YNbuf is not None:
+            YN = YNbuf[:nb]
+            YN.fill(0)
+        vec = np.flatnonzero(unfolded[start:stop])
+        if vec.size:
+            r = start + vec
+            cnt = k_lo[r] + k_hi[r] + 1
+            first = np.cumsum(cnt) - cnt
+            m = np.arange(int(cnt.sum()), dtype=np.int64) - np.repeat(first + k_lo[r], cnt)
+            v = spec.at(np.repeat(grid.rows[r], cnt) + m)
+            mf = m.astype(np.float64)
+            g = np.exp(-np.repeat(a_gauss[r], cnt) * mf * mf)
+            if scale != 1.0:
+                g *= scale
+            v *= g
+            dst = np.repeat(vec * M, cnt) + m
+            dst[m < 0] += M
+            if YN is not None:
+                mf *= fs / N
+                YN.reshape(-1)[dst] = v * mf
+            Y.reshape(-1)[dst] = np.conjugate(v, out=v)
+        for i in np.flatnonzero(~unfolded[start:stop]):
+            r = start + int(i)
+            k, m_hi = int(k_lo[r]), int(k_hi[r])
             m_pos = np.arange(0, max(k, m_hi) + 1, dtype=np.float64)
-            g_pos = np.exp((-2 * np.pi**2 * (sig[r] * fs / N) ** 2) * m_pos * m_pos)
+            g_pos = np.exp(-a_gauss[r] * m_pos * m_pos)
             g = np.concatenate([g_pos[k:0:-1], g_pos[: m_hi + 1]])  # offsets −k … m_hi, even in m
+            if scale != 1.0:
+                g *= scale
             v = spec.take(int(grid.rows[r]) - k, int(grid.rows[r]) + m_hi + 1)
             v *= g
-            _fold_into(Y[i], v, -k, M)
-            if YT is not None:
-                nu = np.arange(-k, m_hi + 1, dtype=np.float64) * (fs / N)
-                v *= (2j * np.pi * sig[r] ** 2) * nu
-                _fold_into(YT[i], v, -k, M)
-        S = sfft.ifft(Y, axis=1, overwrite_x=True, workers=workers)[:, :T]
-        if grid.step != 1:
-            S *= 1.0 / grid.step
-        ST = None
-        if YT is not None:
-            ST = sfft.ifft(YT, axis=1, overwrite_x=True, workers=workers)[:, :T]
-            if grid.step != 1:
-                ST *= 1.0 / grid.step
-        yield _Block(slice(start, stop), S, ST)
-        start = stop
+            if YN is not None:
+                _fold_into(YN[i], v * (np.arange(-k, m_hi + 1, dtype=np.float64) * (fs / N)), -k, M)
+            _fold_into(Y[i], np.conjugate(v, out=v), -k, M)
+        SC = sfft.fft(Y, axis=1, norm="forward", overwrite_x=True, workers=workers)[:, :T]
+        SN = None
+        if YN is not None:
+            SN = sfft.ifft(YN, axis=1, overwrite_x=True, workers=workers)[:, :T]
+        yield _Block(slice(start, stop), SC, SN)
 
 
 def _fold_into(out: np.ndarray, v: np.ndarray, m0: int, M: int) -> None:
@@ -338,7 +398,8 @@ def _fold_into(out: np.ndarray, v: np.ndarray, m0: int, M: int) -> None:
 class TFR:
     """A time–frequency representation on ``grid``.
 
-    ``power`` (F×T): |S|² for ST/MST, the reassigned |S|² for RMST (the same total energy, moved).
+    ``power`` (F×T): |S|² for ST/MST, the reassigned |S|² for RMST (the same total energy, moved, less
+    what is reassigned outside the grid or lies below :data:`REASSIGN_FLOOR`; a view, not C-contiguous).
     ``f_hat_hz`` (F×T): the reassigned frequency of each cell of the (M)ST (NaN where |S| is 0), Hz;
     ``coef`` (F×T complex): S itself, when asked for.
     """
@@ -398,47 +459,132 @@ def transform(
     F, T = grid.rows.size, grid.n_cols
     with_time = method == "rmst" or reassign_frequency
     power = np.empty((F, T))
-    f_hat = np.full((F, T), np.nan) if with_time else None
+    f_hat = np.empty((F, T)) if with_time else None
     coef = np.empty((F, T), np.complex128) if keep_coef else None
     sig = win.sigma_s(grid.f_hz)
-    f_rows = grid.f_hz
-    rpower = np.zeros(F * T) if method == "rmst" else None
-    df, f0, dt = grid.df_hz, float(f_rows[0]), grid.dt_s
-    t_cols = grid.t_s
+    # RMST: |S|² accumulated at each cell's reassigned (t̂, f̂) cell of the grid with a one-cell border all
+    # round, (F+2)×(T+2): whatever is reassigned outside the grid (or is below the floor) lands on the
+    # border, which is dropped
+    rmst = method == "rmst"
+    # scatter by one np.bincount of every cell's index at the end (fastest) unless that index array would
+    # be large; then by np.add.at, block by block, into the accumulator
+    scatter_at = rmst and F * T > BINCOUNT_CELLS
+    acc = np.zeros((F + 2) * (T + 2)) if scatter_at else None
+    dest_all = np.empty((F, T), np.intp) if rmst and not scatter_at else None
     peak = 0.0
+    ctx = _TileCtx(grid, sig)
     for b in _blocks(x, grid, win, with_time, workers):
-        P = power[b.rows]
-        np.multiply(b.S.real, b.S.real, out=P)
-        P += b.S.imag**2
         if coef is not None:
-            coef[b.rows] = b.S
-        if b.ST is None:
-            continue
-        # S_T/S = S_T·conj(S)/|S|²: one complex product, no complex division
-        num = b.ST * b.S.conj()
-        with np.errstate(divide="ignore", invalid="ignore"):
-            inv = np.where(P > 0, 1.0 / P, np.nan)
-        fh = f_hat[b.rows]
-        np.multiply(num.imag, inv, out=fh)
-        fh *= (1.0 / (2 * np.pi * sig[b.rows] ** 2))[:, None]
-        fh += f_rows[b.rows, None]
-        if rpower is not None:
-            peak = max(peak, float(P.max(initial=0.0)))
-            ci = num.real * inv  # t̂ − τ, s
-            ci += t_cols[None, :]
-            ci *= 1.0 / dt
-            np.rint(ci, out=ci)
-            ri = fh - f0
-            ri *= 1.0 / df
-            np.rint(ri, out=ri)
-            use = (P > REASSIGN_FLOOR * peak) & (ci >= 0) & (ci < T) & (ri >= 0) & (ri < F)
-            flat = ri[use].astype(np.int64) * T + ci[use].astype(np.int64)
-            rpower += np.bincount(flat, weights=P[use], minlength=F * T)
+            np.conjugate(b.SC, out=coef[b.rows])
+        nb = b.rows.stop - b.rows.start
+        bdest = None
+        if dest_all is not None:
+            bdest = dest_all[b.rows]
+        elif acc is not None:  # the block's destination indices, in a buffer reused by every block
+            if ctx.dest is None or ctx.dest.shape[0] < nb:
+                ctx.dest = np.empty((nb, T), np.intp)
+            bdest = ctx.dest[:nb]
+        for rows, cols, tb in ctx.tiles(b.rows, with_time):
+            r = slice(rows.start - b.rows.start, rows.stop - b.rows.start)
+            s = b.SC[r, cols]
+            p = power[rows, cols]
+            np.multiply(s.real, s.real, out=p)
+            np.multiply(s.imag, s.imag, out=tb[0])
+            p += tb[0]
+            if b.SN is None:
+                continue
+            hh, ww = tb.shape[1], tb.shape[2]
+            _reassign_tile(
+                ctx, rows, s, b.SN[r, cols], p, f_hat[rows, cols], None if bdest is None else bdest[r, cols],
+                ctx.col_off[None, cols], tb, ctx.qbuf[: hh * ww].reshape(hh, ww),
+            )
+        if bdest is not None:
+            pb = power[b.rows]
+            peak = max(peak, float(pb.max()))
+            # below the floor (and |S|² so small that 1/|S|² overflows: the index is undefined): onto the
+            # border
+            np.copyto(bdest, 0, where=pb <= max(REASSIGN_FLOOR * peak, _TINY))
+            if acc is not None:
+                np.add.at(acc, bdest.reshape(-1), pb.reshape(-1))  # C-contiguous, 1-D: numpy's fast path
     out = TFR(grid, method, win, power, f_hat, coef)
-    if rpower is not None:
+    if dest_all is not None:
+        acc = np.bincount(dest_all.reshape(-1), weights=power.reshape(-1), minlength=(F + 2) * (T + 2))
+        del dest_all
+    if acc is not None:
         out.extra["mst_power"] = power
-        out.power = rpower.reshape(F, T)
+        out.power = acc.reshape(F + 2, T + 2)[1:-1, 1:-1]  # a view: the border is dropped
     return out
+
+
+class _TileCtx:
+    """Per-transform constants of the per-cell arithmetic and its tiling: row frequencies f (Hz),
+    −2πσ²/Δt per row (s), 1/Δf (s), row and column indices + 1.5 (the border, and ½ so that ``floor``
+    rounds to the nearest), the grid's shape (F, T), and tiles of at most :data:`TILE_CELLS` cells with
+    their work buffers (float, complex, index and mask; reused, and small enough to stay in the CPU's
+    cache)."""
+
+    def __init__(self, grid: Grid, sig: np.ndarray):
+        self.f_rows = grid.f_hz
+        self.F, self.T = grid.rows.size, grid.n_cols
+        self.t_scale = -2 * np.pi * sig**2 / grid.dt_s
+        self.inv_df = 1.0 / grid.df_hz
+        self.row_off = np.arange(self.F) + 1.5
+        self.col_off = np.arange(self.T) + 1.5
+        self.w = min(self.T, TILE_CELLS)  # a tile is whole rows, or part of one row: C-contiguous
+        self.h = max(1, TILE_CELLS // self.w)
+        self.bufs = np.empty((3, min(self.h, self.F), self.w))
+        self.qbuf = np.empty(min(self.h, self.F) * self.w, np.complex128)
+        self.dest: np.ndarray | None = None
+
+    def tiles(self, rows: slice, with_time: bool) -> Iterator[tuple[slice, slice, np.ndarray]]:
+        """(row slice, column slice, work buffers of that shape) covering the rows ``rows``."""
+        for a in range(rows.start, rows.stop, self.h):
+            hh = min(self.h, rows.stop - a)
+            for c0 in range(0, self.T, self.w):
+                c1 = min(c0 + self.w, self.T)
+                yield slice(a, a + hh), slice(c0, c1), self.bufs[: 3 if with_time else 1, :hh, : c1 - c0]
+
+
+def _reassign_tile(
+    c: _TileCtx,
+    rows: slice,
+    SC: np.ndarray,
+    SN: np.ndarray,
+    P: np.ndarray,
+    f_hat: np.ndarray,
+    dest: np.ndarray | None,
+    col_off: np.ndarray,
+    bufs: np.ndarray,
+    qbuf: np.ndarray,
+) -> None:
+    """The reassignment of one tile, in place: ``f_hat`` (Hz; NaN where S = 0) from
+    f̂ = f + Re(SN·S̄)/|S|² and, when ``dest`` is given, the flat index of the nearest cell of (t̂, f̂),
+    t̂ = τ − 2πσ²·Im(SN·S̄)/|S|², in the bordered (F+2)×(T+2) grid, clamped onto the border where it is
+    outside (undefined where S = 0: the caller drops those cells) (:class:`_Block`). ``SC`` is S̄, ``P``
+    |S|², ``col_off`` the tile's columns + 1.5, ``bufs`` three float and ``qbuf`` one complex work array
+    of the tile's shape. SN/S is written as SN·S̄/|S|²: no complex division."""
+    inv, u, v = bufs[0], bufs[1], bufs[2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        np.divide(1.0, P, out=inv)  # inf where S = 0: the products below are then NaN
+        q = np.multiply(SN, SC, out=qbuf)
+        np.multiply(q.real, inv, out=f_hat)  # f̂ − f, Hz
+        if dest is not None:
+            np.multiply(f_hat, c.inv_df, out=v)
+            v += c.row_off[rows, None]
+            np.maximum(v, 0.0, out=v)
+            np.minimum(v, c.F + 1.5, out=v)
+            np.floor(v, out=v)  # 1 + row of f̂ (0 or F + 1: outside)
+            v *= c.T + 2
+        f_hat += c.f_rows[rows, None]
+        if dest is None:
+            return
+        np.multiply(q.imag, inv, out=u)
+        u *= c.t_scale[rows, None]  # (t̂ − τ)/Δt
+        u += col_off
+        np.maximum(u, 0.0, out=u)
+        np.minimum(u, c.T + 1.5, out=u)  # 1.5 + column of t̂ (below 1 or from T + 1: outside)
+        u += v
+        np.copyto(dest, u, casting="unsafe")  # truncation: the floor of a non-negative number
 
 
 def st(x: np.ndarray, fs: float, f_min: float, f_max: float, **kw) -> TFR:
@@ -468,14 +614,13 @@ def reassignment(
     P, th, fh = np.empty((F, T)), np.full((F, T), np.nan), np.full((F, T), np.nan)
     sig = window.sigma_s(grid.f_hz)
     for b in _blocks(x, grid, window, True, workers):
-        p = b.S.real**2 + b.S.imag**2
+        p = b.SC.real**2 + b.SC.imag**2
         ok = p > 0
-        ratio = np.divide(b.ST, b.S, out=np.zeros_like(b.S), where=ok)
+        ratio = np.divide(b.SN * b.SC, p, out=np.zeros_like(b.SC), where=ok)  # SN/S = (S_T/S)/(i·2πσ²)
         P[b.rows] = p
-        th[b.rows] = np.where(ok, grid.t_s[None, :] + ratio.real, np.nan)
-        fh[b.rows] = np.where(
-            ok, grid.f_hz[b.rows, None] + ratio.imag / (2 * np.pi * sig[b.rows, None] ** 2), np.nan
-        )
+        c = (2 * np.pi * sig[b.rows, None] ** 2)
+        th[b.rows] = np.where(ok, grid.t_s[None, :] - c * ratio.imag, np.nan)
+        fh[b.rows] = np.where(ok, grid.f_hz[b.rows, None] + ratio.real, np.nan)
     return P, th, fh
 
 
@@ -542,6 +687,7 @@ def choose_window(
     order: float = 3.0,
     max_rows: int = 96,
     max_cols: int = 1024,
+    max_sigma_s: float | None = None,
 ) -> AutoChoice:
     """``params: "auto"``: the MST window of least Rényi entropy within bounds.
 
@@ -552,8 +698,9 @@ def choose_window(
     the quantity the entropy actually depends on, searched on a log grid within ``ratio_bounds`` and
     refined (golden section) for each γ in ``gammas``; among the γ whose best entropy is within
     ``tol_bits`` of the lowest, the one nearest 1 (the ST's scaling) wins, so flat directions resolve to
-    the ST's shape. σ is also capped at 1/8 of the record: concentration is not accuracy, and a window as
-    long as the record would bias a moving ridge. Entropies are compared on one coarse grid
+    the ST's shape. σ(f_c) is also capped at 1/8 of the record and at ``max_sigma_s`` (s) when given (say,
+    a fraction of the time over which the frequency is expected to move): concentration is not accuracy,
+    and a window as long as the record would bias a moving ridge. Entropies are compared on one coarse grid
     (``max_rows`` × ``max_cols``).
     """
     x = _prepare(x)
@@ -561,7 +708,8 @@ def choose_window(
     f_c = band_centroid_hz(x, fs, f_min, f_max)
     duration = x.size / fs
     lo, hi = ratio_bounds
-    hi = max(lo * 1.01, min(hi, duration * f_c / 8.0))
+    sigma_cap = duration / 8.0 if max_sigma_s is None else min(duration / 8.0, float(max_sigma_s))
+    hi = max(lo * 1.01, min(hi, sigma_cap * f_c))
     grid = make_grid(
         x.size, fs, f_min, f_max, window_for(hi, max(gammas), f_c, beta), max_rows=max_rows, max_cols=max_cols
     )
@@ -571,7 +719,7 @@ def choose_window(
         nonlocal evals
         evals += 1
         w = window_for(math.exp(log_r), g, f_c, beta)
-        power = np.concatenate([b.S.real**2 + b.S.imag**2 for b in _blocks(spectrum, grid, w, False, None)])
+        power = np.concatenate([b.SC.real**2 + b.SC.imag**2 for b in _blocks(spectrum, grid, w, False, None)])
         return renyi_entropy(power, order)
 
     spectrum = _Spectrum(x, grid.n_fft)  # one FFT for every evaluation
@@ -741,10 +889,12 @@ def analyse_signal(
     max_cols: int = MAX_COLS,
     df_hz: float | None = None,
     dt_s: float | None = None,
+    max_sigma_s: float | None = None,
 ) -> SignalTfa:
     """Quasi-static part removed (high-pass at ``quasi_static_cutoff_hz``, default f_min/2), window
-    (``"auto"``: :func:`choose_window`), transform and ridge (f̂ read on the path, trusted within one
-    frequency-σ 1/(2πσ(f)) of the row) of one uniformly sampled record (``fs`` Hz)."""
+    (``"auto"``: :func:`choose_window`, σ capped at ``max_sigma_s`` s when given), transform and ridge
+    (f̂ read on the path, trusted within one frequency-σ 1/(2πσ(f)) of the row) of one uniformly sampled
+    record (``fs`` Hz)."""
     x = _prepare(np.asarray(x, dtype=float))
     _check_band(fs, f_min, f_max)
     cutoff = 0.5 * f_min if quasi_static_cutoff_hz is None else quasi_static_cutoff_hz
@@ -753,7 +903,7 @@ def analyse_signal(
     if method == "st":
         window = ST_WINDOW
     elif params == "auto":
-        auto = choose_window(y, fs, f_min, f_max)
+        auto = choose_window(y, fs, f_min, f_max, max_sigma_s=max_sigma_s)
         window = auto.window
     else:
         window = params
@@ -789,5 +939,6 @@ def analyse_signal(
             "periods_per_sigma": auto.ratio,
             "renyi3_bits_search_grid": auto.entropy_bits,
             "evaluations": auto.evaluations,
+            "max_sigma_s": None if max_sigma_s is None else float(max_sigma_s),
         }
     return SignalTfa(tfr, rd, window, auto, summary)

@@ -108,6 +108,27 @@ def test_linear_chirp_reassigns_onto_its_instantaneous_frequency():
     assert np.abs(peak_f - (100 + c * r.t_s[k])).max() <= r.grid.df_hz
 
 
+@pytest.mark.parametrize("n, fs, f_max", [(3000, 1000.0, 100.0), (40000, 100.0, 6.0)])  # bincount; add.at
+def test_rmst_moves_each_cell_to_its_nearest_reassigned_cell(n, fs, f_max):
+    """The RMST (tiled, clamped onto a border) against the definition: |S|² of each cell added at the cell
+    nearest (t̂, f̂) of :func:`tfa.reassignment`, dropped outside the grid or below the 1e-6 floor."""
+    x = np.random.default_rng(n).standard_normal(n)
+    w = tfa.Window(0.5, 0.0, 1.0)
+    r = tfa.rmst(x, fs, 1.0, f_max, w, max_cols=n, max_rows=120)
+    g = r.grid
+    assert (n > 10000) == (g.rows.size * g.n_cols > tfa.BINCOUNT_CELLS)
+    P, th, fh = tfa.reassignment(x, fs, g, w)
+    np.testing.assert_allclose(r.extra["mst_power"], P, rtol=1e-12)
+    ci = np.rint(th / g.dt_s)
+    ri = np.rint((fh - g.f_hz[0]) / g.df_hz)
+    F, T = P.shape
+    keep = (P > 1e-6 * P.max()) & (ci >= 0) & (ci < T) & (ri >= 0) & (ri < F)
+    ref = np.bincount((ri[keep] * T + ci[keep]).astype(np.int64), P[keep], F * T).reshape(F, T)
+    # the floor is taken against the largest |S|² of the blocks so far: cells below 1e-6 of the peak differ
+    assert np.abs(r.power - ref).max() <= 1e-5 * P.max()
+    assert r.power.sum() == pytest.approx(ref.sum(), rel=1e-6)
+
+
 # --- the seed's test signal ------------------------------------------------------------------------
 
 
@@ -202,6 +223,8 @@ def test_auto_window_is_within_bounds_and_prefers_the_st_shape():
     assert c.window.sigma_s(c.f_c_hz) * c.f_c_hz == pytest.approx(c.ratio)
     assert c.window.gamma == 1.0  # flat directions resolve to the ST's scaling
     assert tfa.choose_window(u, 1000.0, 200, 300, ratio_bounds=(0.5, 3.0)) == c  # deterministic
+    capped = tfa.choose_window(u, 1000.0, 200, 300, max_sigma_s=0.004)  # σ(f_c) ≤ 4 ms: ≈ 1 period
+    assert capped.window.sigma_s(capped.f_c_hz) <= 0.004 * (1 + 1e-9)
     # for a stationary tone the entropy falls with the window's length: the upper bound wins
     x = np.cos(2 * np.pi * 40.0 * np.arange(4000) / 1000.0)
     assert tfa.choose_window(x, 1000.0, 20, 60, ratio_bounds=(0.5, 3.0)).ratio == pytest.approx(3.0, rel=0.05)
