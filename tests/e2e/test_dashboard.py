@@ -220,13 +220,20 @@ def sign_in(tab: Tab, url: str, key: str) -> None:
     page.wait_for_function("() => location.hash === '#/videos'")
 
 
+_VIDEO_IDS = "() => [...document.querySelectorAll('[data-testid=video-list] tr[data-video-id]')]" \
+    ".map((r) => r.dataset.videoId)"
+
+
 def upload(tab: Tab, clip_path: Path) -> str:
+    """Upload through the page; the new video's id (the one row the list did not have before)."""
     page = tab.page
+    before = page.evaluate(_VIDEO_IDS)
     page.get_by_test_id("upload-file").set_input_files(str(clip_path))
     page.get_by_test_id("upload-start").click()
     page.get_by_test_id("upload-done").wait_for()
-    row = page.locator("[data-testid=video-list] tr[data-video-id]").first
-    return row.get_attribute("data-video-id")
+    page.wait_for_function(f"(before) => ({_VIDEO_IDS})().some((id) => !before.includes(id))", arg=before)
+    (new,) = [i for i in page.evaluate(_VIDEO_IDS) if i not in before]
+    return new
 
 
 def frame_box(page: Page) -> dict[str, float]:
