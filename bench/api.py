@@ -321,6 +321,37 @@ class _RssSampler(threading.Thread):
         return self.max_rss
 
 
+async def _pollers(
+    base: str, key: str, url: str, clients: int, interval_s: float, seconds: float
+) -> list[float]:
+    """``clients`` keep-alive clients each sending one GET every ``interval_s`` (an open loop: what REST
+    clients polling a job do), random phases, for ``seconds`` after one round of warm-up; latencies, s."""
+    import random
+
+    limits = httpx.Limits(max_connections=clients, max_keepalive_connections=clients)
+    headers = {"Authorization": f"Bearer {key}"}
+    out: list[float] = []
+    async with httpx.AsyncClient(base_url=base, limits=limits, headers=headers, timeout=60) as c:
+        start = time.perf_counter() + interval_s  # the first round warms up (connections, the key cache)
+
+        async def one(phase: float) -> None:
+            await asyncio.sleep(phase)
+            while True:
+                t0 = time.perf_counter()
+                if t0 > start + seconds:
+                    return
+                r = await c.get(url)
+                dt = time.perf_counter() - t0
+                if r.status_code != 200:
+                    raise RuntimeError(f"GET {url}: {r.status_code}")
+                if t0 >= start:
+                    out.append(dt)
+                await asyncio.sleep(max(0.0, interval_s - dt))
+
+        await asyncio.gather(*(one(random.uniform(0, interval_s)) for _ in range(clients)))
+    return out
+
+
 def _stop(proc: subprocess.Popen) -> None:
     proc.send_signal(signal.SIGTERM)
     try:
@@ -344,12 +375,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--requests", type=int, default=3000, help="httpx: measured requests per level")
     ap.add_argument("--load-procs", type=int, default=4, help="httpx: load-generating processes")
     ap.add_argument("--upload-mib", type=int, default=2048, help="size of the streamed upload, MiB (0: none)")
+    ap.add_argument("--poll-interval", type=float, default=0.5, help="open loop: s between a client's GETs")
     args = ap.parse_args(argv)
 
     cpus = os.cpu_count()
     key = "bench_" + secrets.token_urlsafe(24)
     size = args.upload_mib * MiB
     rows = []
+    polls: list[tuple[int, int, int, float, float, float]] = []
     upload = None
     with tempfile.TemporaryDirectory(prefix="vbi-bench-api-") as tmp:
         data_dir = Path(tmp)
@@ -370,6 +403,13 @@ def main(argv: list[str] | None = None) -> int:
                         else:
                             continue
                         rows.append((workers, n, 304 if cond else 200, r))
+                for n in args.clients:
+                    lat = asyncio.run(
+                        _pollers(base, key, f"/api/v1/jobs/{job_id}", n, args.poll_interval, args.seconds)
+                    )
+                    ms = sorted(x * 1000 for x in lat)
+                    p99 = ms[round(0.99 * (len(ms) - 1))]
+                    polls.append((workers, n, len(ms), ms[len(ms) // 2], p99, ms[-1]))
             finally:
                 _stop(proc)
         if size:
@@ -409,6 +449,18 @@ def main(argv: list[str] | None = None) -> int:
         print(
             f"| {workers} | {n} | {code} | {r['n']} | {r['p50']:.1f} | {r['p99']:.1f} | {r['max']:.1f} "
             f"| {r['rps']:.0f} | {r['server_cores']:.2f} | {target} |"
+        )
+    print(
+        f"\nPolling clients (open loop): each client sends one GET every {args.poll_interval:g} s (random "
+        "phases; httpx keep-alive clients in this process, so the latency includes the client's own cost):\n"
+    )
+    print("| API procs | clients | req/s offered | requests | p50 ms | p99 ms | max ms | p99 target |")
+    print("|---:|---:|---:|---:|---:|---:|---:|---|")
+    for workers, n, count, p50, p99, mx in polls:
+        target = ("met" if p99 <= P99_TARGET_MS else "**missed**") if n == 100 else ""
+        print(
+            f"| {workers} | {n} | {n / args.poll_interval:.0f} | {count} | {p50:.1f} | {p99:.1f} | {mx:.1f} "
+            f"| {target} |"
         )
     if upload is None:
         return 0
