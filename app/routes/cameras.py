@@ -13,9 +13,8 @@ from sqlalchemy.orm import Session
 
 from app import repositories as repo
 from app.deps import OrgDep, SessionDep, SettingsDep
-from app.polling import etag_of
-from app.problems import Problem, not_found, validation_problem
-from app.queue import enqueue_analysis
+from app.job_creation import accepted, create_and_enqueue, video_or_422
+from app.problems import not_found, validation_problem
 from app.schemas import CameraCreate, CameraOut, JobOut, PageOut
 from pipeline.calibration import parse_board
 from pipeline.errors import InputError
@@ -67,45 +66,18 @@ def create_camera(
     /api/v1/cameras?job_id=...``); a clip with no board, another board size or fewer than 5 usable views
     fails the job with the reason in its ``error``."""
     spec = calibration_spec(body)
-    video = repo.get_video(session, org.id, body.video_id)
-    if video is None:
-        raise Problem(
-            422,
-            "validation-error",
-            "Unknown video",
-            f"no video '{body.video_id}'",
-            [{"field": "video_id", "message": "no such video"}],
-        )
-    try:
-        job, created = repo.create_job(
-            session,
-            org.id,
-            video.id,
-            spec,
-            idempotency_key=idempotency_key,
-            body_hash=repo.request_hash(video.id, {"calibrate": body.model_dump(mode="json")}),
-            kind="calibrate",
-        )
-    except repo.IdempotencyConflict as err:
-        session.rollback()
-        raise Problem(422, "idempotency-key-reused", "Idempotency-Key reused", str(err)) from err
-    except repo.VideoUnavailable as err:
-        session.rollback()
-        raise Problem(
-            410, "clip-deleted", "Clip deleted", "the raw clip was deleted by the retention policy"
-        ) from err
-    session.commit()
-    if created:
-        try:
-            enqueue_analysis(settings.broker_url or "", job.id)
-        except Exception:  # the job stays queued; the periodic sweep enqueues it again
-            log.exception("job %s: enqueue failed; it will be requeued", job.id)
-    return Response(
-        JobOut.model_validate(job).model_dump_json(),
-        status_code=202,
-        media_type="application/json",
-        headers={"ETag": etag_of(job.id, job.revision), "Location": f"/api/v1/jobs/{job.id}"},
+    video = video_or_422(session, org.id, body.video_id)
+    job = create_and_enqueue(
+        session,
+        settings,
+        org.id,
+        video.id,
+        spec,
+        idempotency_key=idempotency_key,
+        body_hash=repo.request_hash(video.id, {"calibrate": body.model_dump(mode="json")}),
+        kind="calibrate",
     )
+    return accepted(job)
 
 
 @router.get("", response_model=PageOut)

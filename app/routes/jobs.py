@@ -13,10 +13,10 @@ from fastapi.responses import FileResponse
 
 from app import repositories as repo
 from app.deps import OrgDep, SessionDep, SettingsDep, StorageDep
+from app.job_creation import create_and_enqueue, video_or_422
 from app.models import Job
 from app.polling import etag_of, job_view_async, not_modified
 from app.problems import Problem, not_found, validation_problem
-from app.queue import enqueue_analysis
 from app.routes.cameras import resolve_profile
 from app.schemas import JobCreate, JobOut, PageOut
 from app.storage import ANNOTATED_VIDEO, job_key
@@ -61,15 +61,7 @@ def create_job(
 
     With ``Idempotency-Key``: the same key and body give the same job; the same key with another body
     is refused (422)."""
-    video = repo.get_video(session, org.id, body.video_id)
-    if video is None:
-        raise Problem(
-            422,
-            "validation-error",
-            "Unknown video",
-            f"no video '{body.video_id}'",
-            [{"field": "video_id", "message": "no such video"}],
-        )
+    video = video_or_422(session, org.id, body.video_id)
     try:
         spec = resolve_profile(session, org.id, parse_spec(body.spec))  # {"profile": id} → its lens
         check_against_video(spec, VideoInfo(**video.info()))
@@ -77,29 +69,15 @@ def create_job(
         raise validation_problem(
             [(f"spec.{f}" if f else "spec", m) for f, m in err.errors], "Invalid job spec"
         ) from err
-    try:
-        job, created = repo.create_job(
-            session,
-            org.id,
-            video.id,
-            spec.to_dict(),
-            idempotency_key=idempotency_key,
-            body_hash=repo.request_hash(video.id, body.spec),
-        )
-    except repo.IdempotencyConflict as err:
-        session.rollback()
-        raise Problem(422, "idempotency-key-reused", "Idempotency-Key reused", str(err)) from err
-    except repo.VideoUnavailable as err:
-        session.rollback()
-        raise Problem(
-            410, "clip-deleted", "Clip deleted", "the raw clip was deleted by the retention policy"
-        ) from err
-    session.commit()
-    if created:
-        try:
-            enqueue_analysis(settings.broker_url or "", job.id)
-        except Exception:  # the job stays queued; the periodic sweep enqueues it again
-            log.exception("job %s: enqueue failed; it will be requeued", job.id)
+    job = create_and_enqueue(
+        session,
+        settings,
+        org.id,
+        video.id,
+        spec.to_dict(),
+        idempotency_key=idempotency_key,
+        body_hash=repo.request_hash(video.id, body.spec),
+    )
     return _job_response(job, 202, {"Location": f"/api/v1/jobs/{job.id}"})
 
 
