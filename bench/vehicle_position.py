@@ -29,6 +29,7 @@ import numpy as np
 from pipeline import synth
 from pipeline import vehicle as V
 from pipeline.analysis import reference_maps, track_clip
+from pipeline.detection import DEFAULT_WHEEL_MODEL
 from pipeline.spec import parse_spec
 from pipeline.video import probe
 
@@ -76,8 +77,8 @@ def position_table(
 ) -> None:
     """Render (or reuse) the clips and print the position table."""
     modes = list(modes)
-    if any(m.startswith("detect") for m in modes) and not V.DEFAULT_MODEL.is_file():
-        print(f"# no default wheel model at {V.DEFAULT_MODEL}: detect rows left out")
+    if any(m.startswith("detect") for m in modes) and not DEFAULT_WHEEL_MODEL.is_file():
+        print(f"# no default wheel model at {DEFAULT_WHEEL_MODEL}: detect rows left out")
         modes = [m for m in modes if not m.startswith("detect")]
     print(
         f"# vehicle position — {width}×{height}, {fps:g} fps, {duration:g} s, "

@@ -41,14 +41,13 @@ from typing import Any, Protocol
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from .detection import DEFAULT_WHEEL_MODEL, MODELS_DIR, YoloDetector, resolve_model_path
+from .detection import MODELS_DIR, YoloDetector, resolve_model_path
 from .egomotion import FrameMaps
 from .errors import InputError, SpecError
 from .results import VehicleSeries, WheelSeries
 from .spec import Spec, VehicleDetect, VehicleTrack
 from .video import Frame
 
-DEFAULT_MODEL = DEFAULT_WHEEL_MODEL
 """The bundled wheel detector (``vehicle.model = "default"``)."""
 DETECT_WHEEL_IDS = ("rear", "front")
 """Names of the two wheels in ``detect`` mode, rear first (by the direction of travel)."""

@@ -14,6 +14,7 @@ from scipy.signal import savgol_filter
 
 from pipeline import vehicle as V
 from pipeline.analysis import analyze, reference_maps, track_clip, world_displacement
+from pipeline.detection import DEFAULT_WHEEL_MODEL
 from pipeline.egomotion import FrameMaps
 from pipeline.errors import SpecError
 from pipeline.results import read_csv, write_result
@@ -261,7 +262,7 @@ def test_track_mode_end_to_end(clip_factory, tmp_path, scenario):
 
 
 needs_model = pytest.mark.skipif(
-    not V.DEFAULT_MODEL.is_file(), reason=f"the default wheel model is not built yet ({V.DEFAULT_MODEL})"
+    not DEFAULT_WHEEL_MODEL.is_file(), reason=f"the default wheel model is absent ({DEFAULT_WHEEL_MODEL})"
 )
 
 
