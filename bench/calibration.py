@@ -1,13 +1,17 @@
 """Camera calibration on synthetic checkerboard clips with known lenses (issue 7).
 
-For each lens (the ``lens`` scenario's pinhole lens at the clip size, and a moderate fisheye): render a
-checkerboard clip (``pipeline.synth_board``), calibrate it (``pipeline.calibration``) and print the
-errors of fx, fy, cx, cy (% of the truth), the undistortion error over the frame (a grid every 8 px, edges
-included, each model to its own ideal pixels: max and RMS px), the reprojection RMS and the views used.
+For each lens (the ``lens`` scenario's pinhole lens at the clip size, and a moderate fisheye) and each
+seed (where the board's tour starts, and the noise): render a checkerboard clip
+(``pipeline.synth_board``), calibrate it (``pipeline.calibration``) with the product's corner
+refinement (``xjunction``) and with ``cv2.cornerSubPix`` alone (``subpix``, the baseline) side by side,
+and print the errors of fx, fy, cx, cy (% of the truth), the undistortion error over the frame (a grid
+every 8 px, edges included, each model to its own ideal pixels: max and RMS px), the reprojection RMS
+and the views used.
 Then the ``lens`` scenario is analysed with the true camera, the calibrated pinhole one and none, and
 its displacement RMSE against the synthetic truth printed (``pipeline.accuracy``).
 
-    python bench/calibration.py [--width 640 --height 360 --fps 30 --duration 2] [--board-duration 3]
+    python bench/calibration.py [--width 640 --height 360 --fps 30 --duration 2] [--board-duration 6]
+                                [--seeds 0,1,2]
 """
 
 from __future__ import annotations
@@ -39,34 +43,45 @@ def main() -> None:
     ap.add_argument("--height", type=int, default=360)
     ap.add_argument("--fps", type=float, default=30.0)
     ap.add_argument("--duration", type=float, default=2.0, help="lens-scenario clip, s")
-    ap.add_argument("--board-duration", type=float, default=3.0, help="checkerboard clips, s")
-    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--board-duration", type=float, default=6.0, help="checkerboard clips, s")
+    ap.add_argument("--seeds", default="0,1,2", help="checkerboard clips' seeds, comma-separated")
+    ap.add_argument("--seed", type=int, default=1, help="the lens scenario's seed")
     ap.add_argument("--out", default="bench/out/calibration")
     a = ap.parse_args()
     out = Path(a.out)
-    print(f"# bench/calibration.py — {a.width}×{a.height}, boards {a.board_duration:g} s at {a.fps:g} fps, "
-          f"lens clip {a.duration:g} s, seed {a.seed}, {time.strftime('%Y-%m-%d')}")
+    seeds = [int(x) for x in a.seeds.split(",")]
+    print(f"# bench/calibration.py — {a.width}×{a.height}, boards {a.board_duration:g} s at {a.fps:g} fps "
+          f"(seeds {a.seeds}), lens clip {a.duration:g} s, seed {a.seed}, {time.strftime('%Y-%m-%d')}")
     lenses = {"pinhole (lens scenario)": lens_camera(a.width, a.height),
               "fisheye": default_camera(a.width, a.height, "fisheye")}
-    print("| lens | fx % | fy % | cx % | cy % | undist max px | undist RMS px | reproj RMS px | views | s |")
-    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    print("| lens | seed | corners | fx % | fy % | cx % | cy % | undist max px | undist RMS px "
+          "| reproj RMS px | views | s |")
+    print("|---|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     calibrated = {}
+    worst: dict[tuple[str, str], float] = {}
     for name, cam in lenses.items():
-        d = out / cam["model"]
-        cfg = BoardConfig(width=a.width, height=a.height, fps=a.fps, duration_s=a.board_duration, camera=cam)
-        render_board(cfg, d)
-        t0 = time.perf_counter()
-        cal = calibrate(d / "clip.mp4", cfg.board, cfg.square_mm, model=cam["model"])
-        dt = time.perf_counter() - t0
-        calibrated[cam["model"]] = cal.camera
-        err = {k: 100 * (cal.camera[k] - cam[k]) / cam[k] for k in ("fx", "fy", "cx", "cy")}
-        e = undistortion_error_px(cal.camera, cam, cal.image_size)
-        print(f"| {name} | {err['fx']:+.3f} | {err['fy']:+.3f} | {err['cx']:+.3f} | {err['cy']:+.3f} | "
-              f"{e.max():.3f} | {np.sqrt(np.mean(e**2)):.3f} | {cal.rms_px:.3f} | {len(cal.views)} | "
-              f"{dt:.1f} |",
-              flush=True)
-        for w in cal.warnings:
-            print(f"  warning: {w}")
+        for seed in seeds:
+            d = out / f"{cam['model']}_{seed}"
+            cfg = BoardConfig(width=a.width, height=a.height, fps=a.fps, duration_s=a.board_duration,
+                              camera=cam, seed=seed)
+            render_board(cfg, d)
+            for refine in ("xjunction", "subpix"):
+                t0 = time.perf_counter()
+                cal = calibrate(d / "clip.mp4", cfg.board, cfg.square_mm, model=cam["model"], refine=refine)
+                dt = time.perf_counter() - t0
+                if refine == "xjunction" and seed == seeds[0]:
+                    calibrated[cam["model"]] = cal.camera
+                err = {k: 100 * (cal.camera[k] - cam[k]) / cam[k] for k in ("fx", "fy", "cx", "cy")}
+                e = undistortion_error_px(cal.camera, cam, cal.image_size)
+                worst[(name, refine)] = max(worst.get((name, refine), 0.0), float(e.max()))
+                print(f"| {name} | {seed} | {refine} | {err['fx']:+.3f} | {err['fy']:+.3f} | "
+                      f"{err['cx']:+.3f} | {err['cy']:+.3f} | {e.max():.3f} | {np.sqrt(np.mean(e**2)):.3f} | "
+                      f"{cal.rms_px:.3f} | {len(cal.views)} | {dt:.1f} |", flush=True)
+                for w in cal.warnings:
+                    print(f"  warning: {w}")
+    print()
+    for (name, refine), v in worst.items():
+        print(f"worst undistortion max over the seeds, {name}, {refine}: {v:.3f} px (target ≤ 0.1)")
 
     d = out / "lens"
     synth.render(synth.scenario_config("lens", width=a.width, height=a.height, fps=a.fps,

@@ -7,19 +7,21 @@ The result is the job spec's ``camera`` object (CONTRACT §2), validated by :mod
    frames and the sharpest frame of each run (variance of the Laplacian) is kept. A folder of images
    is taken in name order, thinned the same way.
 2. **Detection.** ``cv2.findChessboardCornersSB`` finds the board's inner corners (``board`` = (cols, rows),
-   as OpenCV counts them), ``cv2.cornerSubPix`` refines them; the candidates are examined in an order
-   spread over
-   the clip, so a wrong ``board`` size or a clip with no board is diagnosed after a dozen frames. A view
-   whose edges are more than 1.5× as wide as the median view's (``cv2.estimateChessboardSharpness``:
-   motion blur, defocus) is dropped.
+   as OpenCV counts them), ``cv2.cornerSubPix`` refines them and a blurred X-junction model fitted on the
+   pixels refines them again (:mod:`pipeline.board_corners`: 0.01 px RMS against cornerSubPix's 0.04 px
+   on the synthetic renders, whose remaining bias limited the distortion at the frame's corners); the
+   candidates are examined in an order spread over the clip, so a wrong ``board`` size or a clip with no
+   board is diagnosed after a dozen frames. A view whose edges are more than 1.5× as wide as the median
+   view's (``cv2.estimateChessboardSharpness``: motion blur, defocus) is dropped.
 3. **Selection.** Up to ``max_views`` views that spread over the frame and over the board's poses
-   (the default keeps up to 100: on the synthetic clips of ``bench/calibration.py`` 30 views left
-   0.75 px of undistortion error at the frame's corners, 60 views 0.25 px, 89 views 0.08 px):
+   (the default keeps up to 200: the frame's corners, where the distortion is extrapolated beyond the
+   nearest board corner, need many views; ``bench/calibration.py``):
    greedy farthest-point selection in (board centre x, y as fractions of the frame, apparent size,
    tilt about the two axes from the ratio of opposite edge lengths).
 4. **Calibration.** ``cv2.calibrateCamera`` (k1, k2, p1, p2, k3; no skew) or ``cv2.fisheye.calibrate``
    (k1..k4); a view whose reprojection RMS is over 3× the median (and over 0.5 px) is dropped once and
-   the calibration repeated.
+   the calibration repeated; then single corners more than :data:`CORNER_OUTLIER_FACTOR` × the median
+   corner's error off (and over :data:`MIN_CORNER_OUTLIER_PX`) are left out and it is repeated again.
 
 Reported: the RMS reprojection error (px) over all corners of the views used, the views used (frame,
 time, sharpness, their own RMS), and warnings when the corners do not cover the frame (distortion is
@@ -41,6 +43,7 @@ import cv2
 import numpy as np
 from pydantic import TypeAdapter, ValidationError
 
+from .board_corners import refine_board_corners
 from .errors import InputError
 from .spec import Camera as CameraSpec
 
@@ -48,6 +51,10 @@ MIN_VIEWS = 5
 """Fewer usable views than this is an error."""
 MAX_RMS_PX = 0.5
 """A reprojection RMS above this (px) gives a warning."""
+MIN_CORNER_OUTLIER_PX = 0.25
+CORNER_OUTLIER_FACTOR = 8.0
+"""A corner whose reprojection error is above both this (px) and this many times the median corner's
+is left out and the calibration repeated."""
 MIN_COVERAGE = 0.75
 """Fraction of the frame's cells (an 8×6 grid) that the corners must touch, else a warning."""
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
@@ -76,9 +83,9 @@ class View:
 @dataclass
 class Calibration:
     """The outcome of :func:`calibrate`. ``camera`` is the spec's ``camera`` object (a JSON-ready dict);
-    ``rms_px`` the RMS reprojection error over every corner of the views used; ``views`` those views with
-    ``view_rms_px`` their own RMS (same order); ``coverage`` the fraction of the frame's 8×6 cells that
-    hold a corner; ``warnings`` one line each."""
+    ``rms_px`` the RMS reprojection error over the corners used (all but the outliers left out); ``views``
+    those views with ``view_rms_px`` their own RMS (same order); ``coverage`` the fraction of the frame's
+    8×6 cells that hold a corner; ``warnings`` one line each."""
 
     camera: dict[str, Any]
     model: Literal["pinhole", "fisheye"]
@@ -246,12 +253,15 @@ def _spread_order(n: int) -> list[int]:
 # Detection and selection
 
 
-def detect_board(gray: np.ndarray, board: tuple[int, int]) -> np.ndarray | None:
+def detect_board(
+    gray: np.ndarray, board: tuple[int, int], *, refine: Literal["xjunction", "subpix"] = "xjunction"
+) -> np.ndarray | None:
     """The board's inner corners (cols·rows, 2) px float64, or None when the board is not found.
 
     ``findChessboardCornersSB`` finds the board; ``cornerSubPix`` then refines each corner in a window of
-    about 0.3 of the local square size (SB's own corners are ~0.2 px RMS off on ideal renders, the
-    refined ones ~0.03 px with a 1 px optical blur: ``bench/calibration.py``).
+    about 0.3 of the local square size (SB's own corners are ~0.2 px RMS off on ideal renders, these
+    ~0.04 px with a 1 px optical blur), and unless ``refine="subpix"``
+    :func:`pipeline.board_corners.refine_board_corners` fits each X-junction (~0.01 px).
     """
     ok, corners = cv2.findChessboardCornersSB(gray, board, flags=_SB_FLAGS)
     if not ok or corners is None:
@@ -263,7 +273,8 @@ def detect_board(gray: np.ndarray, board: tuple[int, int]) -> np.ndarray | None:
     half = int(np.clip(0.3 * spacing, 2, 10))
     crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 100, 1e-6)
     refined = cv2.cornerSubPix(gray, corners.astype(np.float32).copy(), (half, half), (-1, -1), crit)
-    return refined.reshape(-1, 2).astype(np.float64)
+    out = refined.reshape(-1, 2).astype(np.float64)
+    return refine_board_corners(gray, out, board) if refine == "xjunction" else out
 
 
 def _other_board(images: list[np.ndarray]) -> tuple[int, int] | None:
@@ -334,39 +345,48 @@ def coverage(
 
 
 def _calibrate_once(
-    model: str, obj: np.ndarray, views: list[View], size: tuple[int, int]
-) -> tuple[np.ndarray, np.ndarray, list[float], float]:
-    """(K, dist, per-view RMS px, overall RMS px) for one set of views."""
-    img = [v.corners.astype(np.float64) for v in views]
+    model: str, obj: np.ndarray, views: list[View], size: tuple[int, int],
+    masks: list[np.ndarray] | None = None,
+) -> tuple[np.ndarray, np.ndarray, list[np.ndarray], float]:
+    """(K, dist, per-view residuals px of every corner (NaN where masked out), RMS px over the corners
+    used) for one set of views; ``masks`` (one boolean array per view) leaves corners out."""
+    if masks is None:
+        masks = [np.ones(len(obj), bool) for _ in views]
+    img = [v.corners[m].astype(np.float64) for v, m in zip(views, masks, strict=True)]
+    objs = [obj[m] for m in masks]
     crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-12)
     try:
         if model == "fisheye":
             flags = cv2.fisheye.CALIB_RECOMPUTE_EXTRINSIC | cv2.fisheye.CALIB_FIX_SKEW
             _, K, D, rvecs, tvecs = cv2.fisheye.calibrate(
-                [obj.reshape(-1, 1, 3)] * len(img), [p.reshape(-1, 1, 2) for p in img], size,
+                [o.reshape(-1, 1, 3) for o in objs], [p.reshape(-1, 1, 2) for p in img], size,
                 np.eye(3), np.zeros(4), flags=flags, criteria=crit,
             )
         else:
             _, K, D, rvecs, tvecs = cv2.calibrateCamera(
-                [obj.astype(np.float32)] * len(img), [p.astype(np.float32) for p in img], size,
+                [o.astype(np.float32) for o in objs], [p.astype(np.float32) for p in img], size,
                 None, None, flags=0, criteria=crit,
             )
     except cv2.error as err:
         reason = str(err).strip().splitlines()[-1] if str(err).strip() else "OpenCV error"
         raise InputError(f"the calibration failed on these views ({reason}); film the board at more "
                          "distinct angles") from None
-    errs = []
-    sq = 0.0
-    for p, r, t in zip(img, rvecs, tvecs, strict=True):
+    residuals = []
+    sq, count = 0.0, 0
+    for v, m, r, t in zip(views, masks, rvecs, tvecs, strict=True):
         if model == "fisheye":
             proj, _ = cv2.fisheye.projectPoints(obj.reshape(-1, 1, 3), r, t, K, D)
         else:
             proj, _ = cv2.projectPoints(obj, r, t, K, D)
-        e2 = np.sum((proj.reshape(-1, 2) - p) ** 2, axis=1)
-        errs.append(float(np.sqrt(e2.mean())))
-        sq += float(e2.sum())
-    rms = math.sqrt(sq / sum(len(p) for p in img))
-    return K, np.asarray(D, np.float64).ravel(), errs, rms
+        e = np.linalg.norm(proj.reshape(-1, 2) - v.corners, axis=1)
+        sq += float(np.sum(e[m] ** 2))
+        count += int(m.sum())
+        residuals.append(np.where(m, e, np.nan))
+    return K, np.asarray(D, np.float64).ravel(), residuals, math.sqrt(sq / count)
+
+
+def _view_rms(residuals: list[np.ndarray]) -> list[float]:
+    return [float(np.sqrt(np.nanmean(e**2))) for e in residuals]
 
 
 def _camera_object(model: str, K: np.ndarray, D: np.ndarray) -> dict[str, Any]:
@@ -390,12 +410,15 @@ def calibrate(
     square_mm: float,
     *,
     model: Literal["pinhole", "fisheye"] = "pinhole",
-    max_views: int = 100,
-    max_candidates: int = 100,
+    max_views: int = 200,
+    max_candidates: int = 200,
+    refine: Literal["xjunction", "subpix"] = "xjunction",
 ) -> Calibration:
     """Calibrate a camera from a checkerboard clip or a folder of images (see the module docstring).
 
-    ``board``: inner corners (cols, rows); ``square_mm``: the side of one square, mm. Raises InputError
+    ``board``: inner corners (cols, rows); ``square_mm``: the side of one square, mm. ``refine``: the corner
+    refinement (``"subpix"``: ``cv2.cornerSubPix`` alone, the baseline of ``bench/calibration.py``). Raises
+    InputError
     for a missing or unreadable source, no board found, a board of another size, fewer than
     :data:`MIN_VIEWS` usable views, or a calibration that fails.
     """
@@ -406,6 +429,8 @@ def calibrate(
         raise InputError(f"--square-mm must be a positive number of mm, got {square_mm}")
     if not src.exists():
         raise InputError(f"{src}: no such file or folder")
+    if refine not in ("xjunction", "subpix"):
+        raise InputError(f"refine must be 'xjunction' or 'subpix', got {refine!r}")
     if max_views < MIN_VIEWS:
         raise InputError(f"max_views must be at least {MIN_VIEWS}, got {max_views}")
     if src.is_dir():
@@ -420,7 +445,7 @@ def calibrate(
     for i in _spread_order(len(cands)):
         c = cands[i]
         img = c.image()
-        corners = detect_board(img, board)
+        corners = detect_board(img, board, refine=refine)
         examined += 1
         if corners is not None:
             sharp = cv2.estimateChessboardSharpness(img, board, corners.astype(np.float32).reshape(-1, 1, 2))
@@ -444,13 +469,23 @@ def calibrate(
         )
     used = select_views(sharp_views, board, size, max_views)
     obj = board_points_mm(board, float(square_mm))
-    K, D, errs, rms = _calibrate_once(model, obj, used, size)
+    K, D, res, rms = _calibrate_once(model, obj, used, size)
+    errs = _view_rms(res)
     med = float(np.median(errs))
     keep = [v for v, e in zip(used, errs, strict=True) if not (e > 3 * med and e > MAX_RMS_PX)]
     if len(keep) < len(used) and len(keep) >= MIN_VIEWS:
         rejected["outliers"] = len(used) - len(keep)
         used = keep
-        K, D, errs, rms = _calibrate_once(model, obj, used, size)
+        K, D, res, rms = _calibrate_once(model, obj, used, size)
+    # single corners that the detector put on the wrong spot (a few px off at a strongly compressed
+    # fisheye edge, measured) are left out one by one: far beyond the corners' own scatter
+    limit = max(MIN_CORNER_OUTLIER_PX, CORNER_OUTLIER_FACTOR * float(np.nanmedian(np.concatenate(res))))
+    masks = [~(e > limit) for e in res]
+    dropped = sum(int((~m).sum()) for m in masks)
+    if dropped and all(m.sum() >= 4 for m in masks):
+        rejected["corners"] = dropped
+        K, D, res, rms = _calibrate_once(model, obj, used, size, masks)
+    errs = _view_rms(res)
     camera = _camera_object(model, K, D)
     cov, corner_cov = coverage(used, size)
     warnings = []

@@ -29,8 +29,31 @@ the sensor must read a deflection as positive); accelerations in m/s².
    the vision's displacement (as seed 000 Fig. 17: differentiating the vision twice amplifies its noise
    ω²-fold, which moved the ridge by 2 Hz on the synthetic test) are each transformed with
    :func:`pipeline.tfa.analyse_signal` (the same method, band and window: the window chosen on the
-   sensor), and the two ridges compared column by column (median, RMS and largest
-   difference, Hz), plus RMSE (m/s²) and correlation of the two accelerations in the band.
+   sensor), and the two ridges compared column by column (median, RMS and largest difference, Hz) over
+   the **compared columns** only, plus RMSE (m/s²) and correlation of the two accelerations in the band
+   (all samples).
+
+   *Compared columns* are those where the bridge vibrates in the sensor's record: the sensor's band
+   power in the column, E_k = Σ_f P(f, k) over the band's rows of its spectrogram ((m/s²)² on the
+   transform's scale; for the RMST the reassigned power, i.e. the energy moved to the time it belongs to,
+   so that E_k follows the vibration's envelope rather than the window's σ(f) = 1/(α f), 0.6 s at 4.7 Hz
+   on the test clips), is within ``ridge_range_db`` (default 20 dB: an acceleration amplitude at least a
+   tenth of the strongest column's) of its largest column: E_k ≥ 10^(−range/10) · max_k E_k. A ridge
+   elsewhere is the Viterbi path carried through the sensor's noise, which no vision ridge can be expected
+   to follow. A threshold relative to the record's own strongest column is used rather than an absolute
+   noise floor because one record does not separate the sensor's noise from a weak ambient vibration (no
+   quiet stretch need exist, and the sensor's noise level is not given). On the hand-held test clip (no
+   ambient vibration, 1 mg noise) the sensor's columns lie 28–42 dB below the largest while the bridge is
+   at rest, rising to 22 dB in the last 0.1 s before the vehicle enters (its transient spread by the window),
+   0–15 dB below during the entry and exit transients and 15–25 dB below in the quiet middle of the
+   crossing: 20 dB (a tenth in amplitude) drops the columns at rest (compared from 0.87 s) and keeps 81 % of
+   the crossing's; on the ambient-excited tripod test clip every column is kept (the weakest is 15.5 dB
+   down). The summary says how many columns, what fraction and how many seconds were compared and their
+   first and last times; the same statistics over all columns are kept under ``ridge_all_columns``. The
+   vision's ridge is its own (the dominant line of its spectrogram in the band, never guided by the
+   sensor's: a ridge searched near the sensor's could not stray further than the search's width): where
+   something else (a hand-held camera's tremor residual) dominates the vision's spectrum, the two
+   disagree, which is what the comparison is for.
 """
 
 from __future__ import annotations
@@ -271,7 +294,11 @@ class DisplacementComparison:
 
 @dataclass
 class AccelerationComparison:
-    """One accelerometer against its point: both spectrograms (same grid, window and band) and ridges."""
+    """One accelerometer against its point: both spectrograms (same grid, window and band) and ridges;
+    ``ridge_compared`` (T,) the columns whose ridges are compared (module docstring), ``sensor_band_power``
+    (T,) the sensor's band power E_k of each column (its spectrogram summed over the band, (m/s²)² on the
+    transform's scale), ``column_dt_s`` the columns' spacing (s), ``ridge_range_db`` the rule's range
+    (dB)."""
 
     point: str
     axis: str
@@ -290,20 +317,35 @@ class AccelerationComparison:
     acc_t_s: np.ndarray = field(repr=False)
     acc_vision: np.ndarray = field(repr=False)
     acc_sensor: np.ndarray = field(repr=False)
+    ridge_compared: np.ndarray = field(repr=False)
+    sensor_band_power: np.ndarray = field(repr=False)
+    column_dt_s: float = 0.0
+    ridge_range_db: float = 20.0
 
     def summary(self) -> dict[str, Any]:
         d = self.ridge_vision_hz - self.ridge_sensor_hz
-        ok = np.isfinite(d)
+        fin = np.isfinite(d)
+        ok = fin & self.ridge_compared
         e = self.acc_vision - self.acc_sensor
+        cols = int(self.t_s.size)
+        n_ok = int(ok.sum())
+        ts = self.t_s[ok]
         return {
             "point": self.point, "axis": self.axis, "sensor": self.sensor, "kind": "acceleration",
             "unit": self.unit, "fs_hz": _r(self.fs_hz), "band_hz": [_r(b) for b in self.band_hz],
-            "method": self.method, "window": self.window, "columns": int(self.t_s.size),
-            "ridge_sensor_median_hz": _r(float(np.nanmedian(self.ridge_sensor_hz))),
-            "ridge_vision_median_hz": _r(float(np.nanmedian(self.ridge_vision_hz))),
-            "ridge_median_abs_diff_hz": _r(float(np.median(np.abs(d[ok])))) if ok.any() else None,
-            "ridge_rms_diff_hz": _r(float(np.sqrt(np.mean(d[ok] ** 2)))) if ok.any() else None,
-            "ridge_max_abs_diff_hz": _r(float(np.max(np.abs(d[ok])))) if ok.any() else None,
+            "method": self.method, "window": self.window, "columns": cols,
+            "ridge_compared_columns": n_ok,
+            "ridge_compared_fraction": _r(n_ok / cols) if cols else None,
+            "ridge_compared_s": _r(n_ok * self.column_dt_s),
+            "ridge_compared_span_s": [_r(float(ts[0]), 6), _r(float(ts[-1]), 6)] if n_ok else None,
+            "ridge_rule": f"columns whose sensor band power (its spectrogram summed over the band) is "
+            f"within {self.ridge_range_db:g} dB of its largest column's",
+            "ridge_range_db": _r(self.ridge_range_db),
+            **_ridge_stats(self.ridge_sensor_hz, self.ridge_vision_hz, ok),
+            "ridge_all_columns": {
+                k.removeprefix("ridge_"): v
+                for k, v in _ridge_stats(self.ridge_sensor_hz, self.ridge_vision_hz, fin).items()
+            },
             "acc_rmse_m_s2": _r(float(np.sqrt(np.mean(e**2)))),
             "acc_correlation": _r(float(np.corrcoef(self.acc_vision, self.acc_sensor)[0, 1])),
             "spectrogram": f"spectrogram_{self.sensor}.npz",
@@ -313,6 +355,22 @@ class AccelerationComparison:
             "vision_acceleration": "the point's displacement low-passed (Butterworth 4, zero phase, at "
             "1.2 × the band's top, below 0.45 × the frame rate) and differentiated twice",
         }
+
+
+def _ridge_stats(rs: np.ndarray, rv: np.ndarray, ok: np.ndarray) -> dict[str, float | None]:
+    """Medians of the two ridges and the median, RMS and largest |difference| (vision − sensor) over the
+    columns ``ok``, Hz; None where there are none."""
+    if not ok.any():
+        return dict.fromkeys(("ridge_sensor_median_hz", "ridge_vision_median_hz", "ridge_median_abs_diff_hz",
+                              "ridge_rms_diff_hz", "ridge_max_abs_diff_hz"))
+    d = rv[ok] - rs[ok]
+    return {
+        "ridge_sensor_median_hz": _r(float(np.median(rs[ok]))),
+        "ridge_vision_median_hz": _r(float(np.median(rv[ok]))),
+        "ridge_median_abs_diff_hz": _r(float(np.median(np.abs(d)))),
+        "ridge_rms_diff_hz": _r(float(np.sqrt(np.mean(d**2)))),
+        "ridge_max_abs_diff_hz": _r(float(np.max(np.abs(d)))),
+    }
 
 
 @dataclass
@@ -394,16 +452,21 @@ def compare(
     f_min_hz: float = 0.5,
     f_max_hz: float | None = None,
     method: Literal["rmst", "mst", "st"] = "rmst",
+    ridge_range_db: float = 20.0,
 ) -> Comparison:
     """Compare a result with a sensor record (module docstring). ``lag_s`` fixes the lag (no search).
     ``min_overlap_s``: default half the vision record, at most 10 s. ``f_min_hz``/``f_max_hz``: the
-    accelerometers' band (default up to 0.4 × the frame rate).
+    accelerometers' band (default up to 0.4 × the frame rate). ``ridge_range_db``: the accelerometers'
+    ridges are compared on the columns whose sensor band power is within this many dB of its largest
+    column's (module docstring).
 
     Raises InputError for a missing or malformed result or record, a pairing naming an unknown point or
     sensor column, no overlap in time within the lag window, and a band above the clip's Nyquist.
     """
     if zero not in ("first", "mean", "none"):
         raise InputError(f"zero must be 'first', 'mean' or 'none', got {zero!r}")
+    if not (math.isfinite(ridge_range_db) and ridge_range_db > 0):
+        raise InputError(f"the ridges' range must be a positive number of dB, got {ridge_range_db}")
     if not (math.isfinite(max_lag_s) and max_lag_s >= 0):
         raise InputError(f"--max-lag must be ≥ 0 s, got {max_lag_s}")
     vision = load_vision(result_dir)
@@ -465,7 +528,8 @@ def compare(
             out.append(_compare_displacement(vision, rec, p, lag.lag_s, zero, max_gap))
         else:
             out.append(
-                _compare_acceleration(vision, rec, p, lag.lag_s, f_min_hz, top, lp_hz, method, max_gap)
+                _compare_acceleration(vision, rec, p, lag.lag_s, f_min_hz, top, lp_hz, method, max_gap,
+                                      ridge_range_db)
             )
     for c in out:
         if isinstance(c, DisplacementComparison) and c.correlation < -0.5:
@@ -617,7 +681,7 @@ def _compare_displacement(vision: VisionSeries, rec: SensorRecord, p: Pairing, l
 
 def _compare_acceleration(
     vision: VisionSeries, rec: SensorRecord, p: Pairing, lag_s: float, f_min: float, f_max: float,
-    lp_hz: float, method: str, max_gap_s: float,
+    lp_hz: float, method: str, max_gap_s: float, ridge_range_db: float = 20.0,
 ) -> AccelerationComparison:
     from . import tfa
 
@@ -643,10 +707,15 @@ def _compare_acceleration(
         raise InputError(f"{p.point} vs {p.sensor}: {err}") from None
     rs, rv = st.ridge.f_hz, vt.ridge.f_hz
     n = min(rs.size, rv.size)
+    # the sensor's band power per column, as its spectrogram shows it (the RMST's reassigned power)
+    band_power = np.asarray(st.tfr.power[:, :n], dtype=float).sum(axis=0)
+    top_power = float(band_power.max()) if n else 0.0
+    compared = (band_power >= top_power * 10.0 ** (-ridge_range_db / 10.0)) if top_power > 0 else \
+        np.zeros(n, bool)
     return AccelerationComparison(
         p.point, p.axis, p.sensor, rec.units[p.sensor], fps, (f_min, f_max), method, st.window.to_dict(),
         grid[0] + st.tfr.t_s[:n], st.tfr.f_hz, st.tfr.power[:, :n], vt.tfr.power[:, :n], rs[:n], rv[:n],
-        grid, acc_v, acc_s,
+        grid, acc_v, acc_s, compared, band_power, float(st.tfr.grid.dt_s), float(ridge_range_db),
     )
 
 
@@ -666,7 +735,9 @@ def _atomic(path: Path, write) -> None:
 def write_comparison(cmp: Comparison, out_dir: str | os.PathLike[str]) -> list[Path]:
     """Write ``comparison.json``, ``aligned.csv`` (one row per clip frame: ``t_s`` vision time,
     ``t_sensor_s``, then per displacement pair ``<point>_d<axis>_mm`` and ``<sensor>_mm`` (zeroed), empty
-    where not shared) and per accelerometer ``spectrogram_<sensor>.npz`` into ``out_dir`` (created)."""
+    where not shared) and per accelerometer ``spectrogram_<sensor>.npz`` (both spectrograms and ridges,
+    ``ridge_compared`` the columns compared, ``sensor_band_power`` the sensor's E_k, and the two
+    accelerations) into ``out_dir`` (created)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths = [out / "comparison.json"]
@@ -699,8 +770,9 @@ def write_comparison(cmp: Comparison, out_dir: str | os.PathLike[str]) -> list[P
             arrays = {
                 "t_s": c.t_s, "f_hz": c.f_hz, "power_sensor": c.power_sensor.astype(np.float32),
                 "power_vision": c.power_vision.astype(np.float32), "ridge_sensor_hz": c.ridge_sensor_hz,
-                "ridge_vision_hz": c.ridge_vision_hz, "acc_t_s": c.acc_t_s, "acc_vision_m_s2": c.acc_vision,
-                "acc_sensor_m_s2": c.acc_sensor,
+                "ridge_vision_hz": c.ridge_vision_hz, "ridge_compared": c.ridge_compared,
+                "sensor_band_power": c.sensor_band_power, "acc_t_s": c.acc_t_s,
+                "acc_vision_m_s2": c.acc_vision, "acc_sensor_m_s2": c.acc_sensor,
             }
             paths.append(out / f"spectrogram_{c.sensor}.npz")
 

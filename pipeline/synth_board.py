@@ -67,8 +67,11 @@ class BoardConfig:
     board: inner corners (cols, rows). square_mm: side of one square, mm.
     camera: the true lens (the spec's ``camera`` object); None: :func:`default_camera` (pinhole).
     board_fraction: the board's paper width as a fraction of the frame width at its mean distance.
-    sweep: how far towards the frame's edges and corners the board goes, 0 (centre) to 1 (its image 1 %
-        inside the frame).
+    sweep: how far towards the frame's edges and corners the board goes, 0 (centre) to 1 (its image
+        ``edge_margin`` inside the frame).
+    quiet_zone_squares: white paper beyond the outer squares kept in view, squares (the rest of the paper
+        may leave the frame: the outer inner corners then come within ~1.3 squares of the frame's edge).
+    edge_margin: the board's image stays this fraction of the frame inside its edges.
     tilt_deg: peak tilt of the board about its two in-plane axes, degrees; roll_deg: peak in-plane roll.
     blur_px: Gaussian blur σ, px.
     noise_sigma: sensor noise σ, DN (8-bit). crf, preset: libx264 quality and speed.
@@ -84,6 +87,8 @@ class BoardConfig:
     camera: dict[str, Any] | None = None
     board_fraction: float = 0.38
     sweep: float = 1.0
+    quiet_zone_squares: float = 0.25
+    edge_margin: float = 0.004
     tilt_deg: float = 38.0
     roll_deg: float = 20.0
     blur_px: float = 1.0
@@ -119,51 +124,49 @@ def _rot(rx: float, ry: float, rz: float) -> np.ndarray:
 
 
 # The board's tour: (direction of its centre from the frame centre, tilt about x and y as fractions of
-# tilt_deg, roll as a fraction of roll_deg, distance factor). It visits the four corners, the four edges
-# and the centre, tilted towards and away from the camera; in between, poses are interpolated smoothly.
-_TOUR = (
-    ((0.0, 0.0), (0.0, 0.0), 0.0, 1.0),
-    ((-1.0, -1.0), (0.3, -0.3), 0.0, 1.0),
-    ((0.0, -1.0), (-1.0, 0.0), -0.3, 0.9),
-    ((1.0, -1.0), (0.3, 0.3), 0.0, 1.05),
-    ((1.0, 0.0), (0.0, -1.0), -0.6, 0.95),
-    ((1.0, 1.0), (-0.3, -0.3), 0.0, 1.0),
-    ((0.0, 1.0), (1.0, 0.2), -1.0, 0.9),
-    ((-1.0, 1.0), (-0.3, 0.3), 0.0, 1.05),
-    ((-1.0, 0.0), (0.2, 1.0), -0.4, 0.95),
-    ((0.0, 0.0), (-0.7, -0.7), 1.0, 1.15),
-    ((-0.7, -0.7), (-0.9, 0.3), -0.8, 1.1),
-    ((0.7, -0.7), (0.7, 0.7), 0.8, 1.1),
-    ((0.7, 0.7), (0.9, -0.3), 0.4, 1.1),
-    ((-0.7, 0.7), (-0.7, -0.7), 0.6, 1.1),
-)
+# tilt_deg, roll as a fraction of roll_deg, distance factor). The distortion is largest, and least
+# constrained, at the frame's corners, so each corner is visited three times (facing the camera, tilted
+# two ways, near and far) and each edge once; the centre opens and closes the tour tilted both ways. In
+# between, poses are interpolated smoothly.
+def _build_tour() -> tuple[tuple[tuple[float, float], tuple[float, float], float, float], ...]:
+    tour = [((0.0, 0.0), (0.0, 0.0), 0.0, 1.0)]
+    for i, (dx, dy) in enumerate(((-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0))):
+        tour += [((dx, dy), (0.3 * dy, -0.3 * dx), 0.0, 1.0),
+                 ((dx, dy), (-0.8 * dy, 0.5 * dx), 0.5, 1.2),
+                 ((dx, dy), (0.6, -0.8 * dx * dy), -0.5, 0.85),
+                 ((0.0, dy) if i % 2 else (dx, 0.0), (-1.0, 0.0) if i % 2 else (0.0, 1.0), 0.3, 0.95)]
+    tour += [((0.0, 0.0), (-0.7, -0.7), 1.0, 1.15), ((0.0, 0.0), (0.7, -0.7), -1.0, 0.8)]
+    return tuple(tour)
+
+
+_TOUR = _build_tour()
 
 
 def _tour_pose(cam: Camera, cfg: BoardConfig, direction: tuple[float, float], tilt: tuple[float, float],
                roll: float, dist: float, z_mean: float) -> np.ndarray:
     """One keyframe as (rx, ry, rz rad, centre x, y, z mm): the board's centre pushed along ``direction``
-    as far as its image (half a square of paper around the squares) stays 1 % inside the frame (bisection
-    on the distorted outline)."""
+    as far as its image (``quiet_zone_squares`` of paper around the squares) stays ``edge_margin`` inside
+    the frame (bisection on the distorted outline); towards a corner it then slides along the edge it
+    touched, into the corner."""
     cols, rows = cfg.board
     s = cfg.square_mm
     rx, ry = math.radians(cfg.tilt_deg) * tilt[0], math.radians(cfg.tilt_deg) * tilt[1]
     rz = math.radians(cfg.roll_deg) * roll
     R = _rot(rx, ry, rz)
     z = z_mean * dist
-    e = 0.5 * s  # keep half a square of the paper's border inside the frame
+    e = cfg.quiet_zone_squares * s  # white paper kept in view beyond the outer squares
     paper = np.array([[-s - e, -s - e, 0], [cols * s + e, -s - e, 0], [cols * s + e, rows * s + e, 0],
                       [-s - e, rows * s + e, 0]], np.float64)
     edge = np.linspace(0, 1, 9)[:, None]
     outline = np.concatenate([paper[i] + edge * (paper[(i + 1) % 4] - paper[i]) for i in range(4)])
     centre = np.array([0.5 * (cols - 1) * s, 0.5 * (rows - 1) * s, 0.0])
-    margin = 0.01 * np.array([cfg.width, cfg.height])
-    lo_ok, hi_bad = 0.0, 2.0
+    margin = cfg.edge_margin * np.array([cfg.width, cfg.height])
 
     # direction in units of the half frame: (±1, ±1) aims at the frame's corners
     ax, ay = direction[0] * 0.5 * cfg.width / cam.K[0, 0], direction[1] * 0.5 * cfg.height / cam.K[1, 1]
 
-    def inside(a: float) -> bool:
-        c = np.array([a * ax * z, a * ay * z, z])
+    def inside(bx: float, by: float) -> bool:
+        c = np.array([bx * ax * z, by * ay * z, z])
         cam_pts = (outline - centre) @ R.T + c
         if np.any(cam_pts[:, 2] <= 0):
             return False
@@ -172,12 +175,21 @@ def _tour_pose(cam: Camera, cfg: BoardConfig, direction: tuple[float, float], ti
         far = np.array([cfg.width - 1, cfg.height - 1]) - margin
         return bool(np.all(img >= margin) and np.all(img <= far))
 
-    if direction != (0.0, 0.0) and inside(0.0):
+    def push(ok, lo: float = 0.0, hi: float = 2.0) -> float:
+        """The largest factor in [lo, hi) for which ``ok`` holds (bisection; ``ok(lo)`` holds)."""
         for _ in range(30):
-            mid = 0.5 * (lo_ok + hi_bad)
-            lo_ok, hi_bad = (mid, hi_bad) if inside(mid) else (lo_ok, mid)
-    a = cfg.sweep * lo_ok
-    return np.array([rx, ry, rz, a * ax * z, a * ay * z, z])
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if ok(mid) else (lo, mid)
+        return lo
+
+    bx = by = 0.0
+    if direction != (0.0, 0.0) and inside(0.0, 0.0):
+        bx = by = push(lambda a: inside(a, a))
+        if ax and ay:  # into the corner: slide along the edge the board touched first
+            bx = push(lambda a: inside(a, by), bx, 4.0)
+            by = push(lambda a: inside(bx, a), by, 4.0)
+    bx, by = cfg.sweep * bx, cfg.sweep * by
+    return np.array([rx, ry, rz, bx * ax * z, by * ay * z, z])
 
 
 def board_poses(cfg: BoardConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -186,8 +198,8 @@ def board_poses(cfg: BoardConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
     The board tours the frame (:data:`_TOUR`: corners, edges, centre, tilted up to ``tilt_deg`` about
     both in-plane axes and rolled up to ``roll_deg``), each keyframe pushed out until the board's image
-    is ``sweep`` of the way to 1 % from the frame's edge; between keyframes the angles and the centre
-    are interpolated with a smooth (cosine) ease. ``seed`` rotates where in the tour the clip starts.
+    is ``sweep`` of the way to ``edge_margin`` from the frame's edge; between keyframes the angles and the
+    centre are interpolated with a smooth (cosine) ease. ``seed`` rotates where in the tour the clip starts.
     """
     cam = Camera.from_spec(cfg.true_camera())
     cols, _ = cfg.board

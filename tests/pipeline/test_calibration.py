@@ -12,7 +12,7 @@ import pytest
 from pipeline import synth
 from pipeline.accuracy import displacement_accuracy, overall
 from pipeline.analysis import analyze
-from pipeline.calibration import calibrate, parse_board, undistortion_error_px
+from pipeline.calibration import calibrate, detect_board, parse_board, undistortion_error_px
 from pipeline.errors import InputError
 from pipeline.spec import parse_spec
 from pipeline.synth_board import BoardConfig, default_camera, render_board
@@ -24,13 +24,13 @@ SQUARE_MM = 25.0
 
 @pytest.fixture(scope="module")
 def board_clip(tmp_path_factory):
-    """``board_clip(model) -> (clip dir, true camera)``: 640×480, 3 s at 30 fps, rendered once."""
+    """``board_clip(model) -> (clip dir, true camera)``: 640×480, 6 s at 30 fps, rendered once."""
     cache: dict[str, tuple] = {}
 
     def make(model: str):
         if model not in cache:
             d = tmp_path_factory.mktemp(f"board_{model}")
-            cfg = BoardConfig(camera=default_camera(640, 480, model))
+            cfg = BoardConfig(camera=default_camera(640, 480, model), duration_s=6.0)
             render_board(cfg, d)
             cache[model] = (d, cfg.true_camera())
         return cache[model]
@@ -74,10 +74,7 @@ def test_fisheye_lens_recovered(board_clip):
     errs = _rel_errors(cal.camera, truth)
     assert max(errs.values()) <= 0.005, errs
     e = undistortion_error_px(cal.camera, truth, cal.image_size)
-    # The fisheye's ideal (pinhole) image stretches the frame's corners ~2× (f·tanθ): measured 0.28 px max
-    # there, 0.065 px RMS over the frame (bench/README.md); the 0.1 px target holds in RMS only.
-    assert np.sqrt(np.mean(e**2)) <= 0.1, (e.max(), np.sqrt(np.mean(e**2)))
-    assert e.max() <= 0.5
+    assert e.max() <= 0.1, (e.max(), np.sqrt(np.mean(e**2)))
     assert parse_spec({**_a_spec(), "camera": cal.camera}).camera.model == "fisheye"
 
 
@@ -140,3 +137,31 @@ def test_lens_scenario_as_accurate_with_the_calibrated_camera(clip_factory, tmp_
         spec["camera"] = cam
         rmse[label] = overall(displacement_accuracy(analyze(d / "clip.mp4", spec), truth))["rmse_mm"]
     assert rmse["calibrated"] <= 1.10 * rmse["true"], rmse
+
+
+def test_x_junction_fit_removes_the_subpix_bias():
+    """On exact renders (1 px blur, 1.5 DN noise, no codec) the X-junction fit puts the corners ≤ 0.02 px
+    RMS from the truth, where ``cornerSubPix`` alone leaves ~0.04 px (its bilinear window's bias)."""
+    from pipeline.camera import Camera
+    from pipeline.synth_board import _Rays, board_corners_mm, board_poses, render_board_frame
+
+    cfg = BoardConfig(width=640, height=360, camera=default_camera(640, 360, "pinhole"))
+    cam = Camera.from_spec(cfg.true_camera())
+    rays = _Rays(cfg, cam)
+    _, R, T = board_poses(cfg)
+    obj = board_corners_mm(cfg.board, cfg.square_mm)
+    rng = np.random.default_rng(0)
+    err = {"xjunction": [], "subpix": []}
+    for k in range(0, len(R), 9):
+        gray = render_board_frame(cfg, rays, R[k], T[k], rng)
+        X = obj @ R[k].T + T[k]
+        truth = cam.distort_px(X[:, :2] / X[:, 2:3] @ cam.K[:2, :2].T + cam.K[:2, 2])
+        for how in err:
+            c = detect_board(gray, BOARD, refine=how)
+            assert c is not None
+            if np.abs(c - truth).mean() > 5:  # SB may number the corners from the other end
+                c = c[::-1]
+            err[how].append(np.linalg.norm(c - truth, axis=1))
+    rms = {k: float(np.sqrt(np.mean(np.concatenate(v) ** 2))) for k, v in err.items()}
+    assert rms["xjunction"] <= 0.02, rms
+    assert rms["subpix"] >= 2 * rms["xjunction"], rms
