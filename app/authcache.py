@@ -13,7 +13,10 @@ from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
+
+from sqlalchemy.orm import Session
 
 
 @dataclass(frozen=True, slots=True)
@@ -22,6 +25,17 @@ class Caller:
 
     id: str
     key_id: str
+
+
+def caller_of_key(sessionmaker: Callable[[], Session], token: str) -> Caller | None:
+    """The caller of the API key ``token`` from the database (recording its use), or None for an unknown,
+    malformed or revoked key. Blocking: run it in the thread pool."""
+    from app import keys
+
+    with sessionmaker() as session:
+        ids = keys.authenticate_ids(session, token)
+        session.commit()  # authenticate_ids may record last_used_at
+    return None if ids is None else Caller(*ids)
 
 
 class AuthCache:

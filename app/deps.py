@@ -10,7 +10,7 @@ from sqlalchemy.orm import Session
 from starlette.concurrency import run_in_threadpool
 
 from app import keys, sessions
-from app.authcache import Caller
+from app.authcache import Caller, caller_of_key
 from app.problems import Problem
 from app.settings import Settings
 from app.storage import LocalStorage
@@ -40,13 +40,6 @@ def get_session(request: Request) -> Iterator[Session]:
 
 def _unauthorized(title: str, detail: str) -> Problem:
     return Problem(401, "unauthorized", title, detail, headers=_CHALLENGE)
-
-
-def _authenticate_in_db(request: Request, token: str) -> Caller | None:
-    with request.app.state.sessionmaker() as session:
-        ids = keys.authenticate_ids(session, token)
-        session.commit()  # authenticate_ids may record last_used_at
-    return None if ids is None else Caller(*ids)
 
 
 _UNSAFE_METHODS = frozenset({"POST", "PUT", "PATCH", "DELETE"})
@@ -91,7 +84,7 @@ async def current_org(request: Request) -> Caller:
     digest = keys.hash_api_key(token)
     caller = cache.get(digest)
     if caller is None:
-        caller = await run_in_threadpool(_authenticate_in_db, request, token)
+        caller = await run_in_threadpool(caller_of_key, request.app.state.sessionmaker, token)
         if caller is None:
             raise _unauthorized("Invalid API key", "the API key is unknown or revoked")
         cache.put(digest, caller)

@@ -30,6 +30,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             with session_scope(app.state.sessionmaker) as session:
                 keys.ensure_bootstrap_key(session, s.bootstrap_api_key.get_secret_value())
         yield
+        revisions = getattr(app.state, "job_revisions", None)
+        if revisions is not None:
+            revisions.close()
         engine.dispose()
 
     app = FastAPI(

@@ -1106,9 +1106,9 @@ def _asgi_get(asgi: Any, url: str, headers: dict[str, str]) -> httpx.Response:
 
 
 def test_polling_fast_path_answers_successes_like_the_route(api: Api, clip: Clip) -> None:
-    """The layer answers a remembered key's successful polls itself, byte for byte what the FastAPI
-    route answers, and passes every other request (no key, unknown key, unknown or foreign job, other
-    paths, query strings) to the app."""
+    """The layer answers a valid key's successful polls itself (authenticating a key it does not
+    remember), byte for byte what the FastAPI route answers, and passes every other request (no key,
+    unknown key, unknown or foreign job, other paths, query strings) to the app."""
     from app.polling import PollingFastPath
     from app.schemas import JobOut
 
@@ -1125,11 +1125,12 @@ def test_polling_fast_path_answers_successes_like_the_route(api: Api, clip: Clip
 
     layer = PollingFastPath(downstream, api.app.state)
     api.app.state.auth_cache.clear()
-    assert _asgi_get(layer, url, t.auth).status_code == 599  # key not remembered yet
-    reference = api.client.get(url, headers=t.auth)  # through FastAPI: the key is remembered now
+    first = _asgi_get(layer, url, t.auth)  # the layer looks the key up itself
+    assert first.status_code == 200 and passed == []
+    reference = api.client.get(url, headers=t.auth)
     assert reference.status_code == 200
     fast = _asgi_get(layer, url, t.auth)
-    assert fast.status_code == 200 and passed == [url]
+    assert fast.status_code == 200 and passed == [] and first.content == fast.content
     assert fast.content == reference.content and fast.headers["etag"] == reference.headers["etag"]
     assert fast.headers["content-type"] == reference.headers["content-type"] == "application/json"
     with api.sessions() as s:  # the Core row serialises exactly like the ORM object
@@ -1154,6 +1155,59 @@ def test_polling_fast_path_answers_successes_like_the_route(api: Api, clip: Clip
         assert passed == [path.split("?")[0]]
     assert_problem(api.client.get(url, headers=other.auth), 404, "not-found")
     assert_problem(api.client.get(url, headers={"Authorization": "Bearer " + "x" * 40}), 401)
+
+
+def test_polling_fast_path_is_never_stale_and_looks_a_key_up_once(api: Api, clip: Clip) -> None:
+    """Every change of the row shows in the next answer (the body is reused only at the same revision),
+    and concurrent requests of a key the process does not remember share one database look-up."""
+    from app.polling import PollingFastPath
+
+    t = api.tenant()
+    job_id = api.job(t, api.video(t, clip.data)["id"], clip.spec)["id"]
+    url = f"/api/v1/jobs/{job_id}"
+
+    async def downstream(scope: Any, receive: Any, send: Any) -> None:
+        raise AssertionError(f"fell through: {scope['path']}")
+
+    layer = PollingFastPath(downstream, api.app.state)
+    before = _asgi_get(layer, url, t.auth)
+    assert before.json()["status"] == "queued"
+    with api.sessions() as s:
+        assert repo.claim(s, job_id)
+        s.commit()
+    with api.sessions() as s:
+        assert repo.update_progress(s, job_id, "tracking", 0.25)
+        s.commit()
+    after = _asgi_get(layer, url, t.auth)
+    assert after.json()["status"] == "running" and after.json()["progress"] == 0.25
+    assert after.headers["etag"] != before.headers["etag"]
+    assert after.content == api.client.get(url, headers=t.auth).content
+    r304 = _asgi_get(layer, url, {**t.auth, "If-None-Match": before.headers["etag"]})
+    assert r304.status_code == 200  # the old ETag no longer matches
+
+    from sqlalchemy import event
+
+    lookups: list[str] = []
+
+    def count(conn: Any, cursor: Any, statement: str, *args: Any) -> None:
+        if "FROM api_keys" in statement:
+            lookups.append(statement)
+
+    api.app.state.auth_cache.clear()
+
+    async def many() -> list[int]:
+        transport = httpx.ASGITransport(app=layer)
+        async with httpx.AsyncClient(transport=transport, base_url="http://t") as c:
+            rs = await asyncio.gather(*(c.get(url, headers=t.auth) for _ in range(50)))
+        return [r.status_code for r in rs]
+
+    event.listen(api.app.state.engine, "before_cursor_execute", count)
+    try:
+        assert asyncio.run(many()) == [200] * 50
+    finally:
+        event.remove(api.app.state.engine, "before_cursor_execute", count)
+    calls = lookups
+    assert len(calls) == 1, len(calls)
 
 
 def test_revoked_key_is_refused_once_the_cache_forgets_it(make_api: Callable[..., Api], clip: Clip) -> None:
