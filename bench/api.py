@@ -352,6 +352,26 @@ async def _pollers(
     return out
 
 
+def _start_floor(port: int) -> subprocess.Popen:
+    """uvicorn with ``vbi api``'s options on the bare app of ``bench/asgi_floor.py``."""
+    from app.serve import api_argv
+
+    cmd = api_argv("127.0.0.1", port, log_level="warning")
+    cmd[cmd.index("app.main:create_app")] = "asgi_floor:app"
+    cmd.remove("--factory")
+    cmd += ["--no-access-log", "--timeout-keep-alive", "120"]
+    proc = subprocess.Popen(cmd, cwd=Path(__file__).resolve().parent)
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline:
+        try:
+            httpx.get(f"http://127.0.0.1:{port}/", timeout=1)
+            return proc
+        except httpx.HTTPError:
+            time.sleep(0.1)
+    proc.kill()
+    raise RuntimeError("the floor app did not start within 30 s")
+
+
 def _stop(proc: subprocess.Popen) -> None:
     proc.send_signal(signal.SIGTERM)
     try:
@@ -384,6 +404,15 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     polls: list[tuple[int, int, int, float, float, float]] = []
     upload = None
+    floor = []
+    if args.load == "wrk":
+        port = _free_port()
+        proc = _start_floor(port)
+        try:
+            for n in args.clients:
+                floor.append((n, _wrk(f"http://127.0.0.1:{port}/", key, n, args.seconds, proc.pid, None)))
+        finally:
+            _stop(proc)
     with tempfile.TemporaryDirectory(prefix="vbi-bench-api-") as tmp:
         data_dir = Path(tmp)
         job_id = _prepare(data_dir, key)
@@ -450,6 +479,16 @@ def main(argv: list[str] | None = None) -> int:
             f"| {workers} | {n} | {code} | {r['n']} | {r['p50']:.1f} | {r['p99']:.1f} | {r['max']:.1f} "
             f"| {r['rps']:.0f} | {r['server_cores']:.2f} | {target} |"
         )
+    if floor:
+        print("\nThe floor, run in the same command: a bare ASGI app (`bench/asgi_floor.py`, a fixed "
+              "job-sized body) under the same uvicorn, one process:\n")
+        print("| clients | p50 ms | p99 ms | max ms | req/s | API CPU | API / floor req/s |")
+        print("|---:|---:|---:|---:|---:|---:|---:|")
+        one = {n: r for w, n, code, r in rows if w == 1 and code == 200}
+        for n, r in floor:
+            ratio = f"{one[n]['rps'] / r['rps']:.2f}" if n in one else ""
+            print(f"| {n} | {r['p50']:.1f} | {r['p99']:.1f} | {r['max']:.1f} | {r['rps']:.0f} "
+                  f"| {r['server_cores']:.2f} | {ratio} |")
     print(
         f"\nPolling clients (open loop): each client sends one GET every {args.poll_interval:g} s (random "
         "phases; httpx keep-alive clients in this process, so the latency includes the client's own cost):\n"
