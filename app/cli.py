@@ -342,7 +342,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--square-mm", type=float, required=True, help="side of one square, mm")
     p.add_argument("--out", required=True, help="camera.json to write (the job spec's camera object)")
     p.add_argument("--fisheye", action="store_true", help="OpenCV's fisheye model (default: pinhole)")
-    p.add_argument("--max-views", type=int, default=100, help="views used at most (default 100)")
+    p.add_argument("--max-views", type=int, default=200, help="views used at most (default 200)")
     p.add_argument("--report", help="also write a JSON report (RMS, views used, warnings) to this file")
     p.set_defaults(func=_cmd_calibrate)
 

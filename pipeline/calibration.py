@@ -35,6 +35,7 @@ import json
 import math
 import os
 import re
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -44,7 +45,7 @@ import numpy as np
 from pydantic import TypeAdapter, ValidationError
 
 from .board_corners import refine_board_corners
-from .errors import InputError
+from .errors import Cancelled, InputError
 from .spec import Camera as CameraSpec
 
 MIN_VIEWS = 5
@@ -64,6 +65,25 @@ _PROBE_FRAMES = 12
 """Examined candidates without any detection after which the input is diagnosed (wrong size, no board)."""
 _SB_FLAGS = cv2.CALIB_CB_NORMALIZE_IMAGE
 _CAMERA = TypeAdapter(CameraSpec)
+_READ, _DETECT = 0.45, 0.45
+"""Shares of the progress fraction: reading the candidates, detecting the board (the solve: the rest)."""
+
+ProgressFn = Callable[[str, float], None]
+CancelFn = Callable[[], bool]
+
+
+class _Progress:
+    """``on_progress(stage, fraction of the whole calibration)`` and ``should_cancel()`` (raising
+    Cancelled), both optional; called per frame, per candidate and per solve."""
+
+    def __init__(self, on_progress: ProgressFn | None, should_cancel: CancelFn | None) -> None:
+        self.on_progress, self.should_cancel = on_progress, should_cancel
+
+    def __call__(self, stage: str, fraction: float) -> None:
+        if self.should_cancel is not None and self.should_cancel():
+            raise Cancelled(f"calibration cancelled while it was at {stage}")
+        if self.on_progress is not None:
+            self.on_progress(stage, min(1.0, max(0.0, fraction)))
 
 
 @dataclass(frozen=True)
@@ -184,7 +204,7 @@ def _image_files(folder: Path) -> list[Path]:
 
 
 def _candidates_from_images(
-    folder: Path, max_candidates: int
+    folder: Path, max_candidates: int, report: _Progress
 ) -> tuple[list[_Candidate], tuple[int, int], int]:
     files = _image_files(folder)
     cands: list[_Candidate] = []
@@ -193,6 +213,7 @@ def _candidates_from_images(
     for b in bins:
         best: _Candidate | None = None
         for i in b:
+            report("read", _READ * int(i) / len(files))
             p = files[int(i)]
             img = cv2.imread(str(p), cv2.IMREAD_GRAYSCALE)
             if img is None:
@@ -214,7 +235,9 @@ def _candidates_from_images(
     return cands, size, len(files)
 
 
-def _candidates_from_clip(path: Path, max_candidates: int) -> tuple[list[_Candidate], tuple[int, int], int]:
+def _candidates_from_clip(
+    path: Path, max_candidates: int, report: _Progress
+) -> tuple[list[_Candidate], tuple[int, int], int]:
     from .video import iter_frames, probe
 
     info = probe(path)
@@ -224,6 +247,7 @@ def _candidates_from_clip(path: Path, max_candidates: int) -> tuple[list[_Candid
     best: dict[int, _Candidate] = {}
     count = 0
     for fr in iter_frames(path):
+        report("read", _READ * fr.index / max(info.frames, 1))
         count += 1
         b = min(int(fr.index / run), n_cand - 1)
         s = laplacian_variance(fr.gray)
@@ -413,11 +437,16 @@ def calibrate(
     max_views: int = 200,
     max_candidates: int = 200,
     refine: Literal["xjunction", "subpix"] = "xjunction",
+    on_progress: ProgressFn | None = None,
+    should_cancel: CancelFn | None = None,
 ) -> Calibration:
     """Calibrate a camera from a checkerboard clip or a folder of images (see the module docstring).
 
     ``board``: inner corners (cols, rows); ``square_mm``: the side of one square, mm. ``refine``: the corner
-    refinement (``"subpix"``: ``cv2.cornerSubPix`` alone, the baseline of ``bench/calibration.py``). Raises
+    refinement (``"subpix"``: ``cv2.cornerSubPix`` alone, the baseline of ``bench/calibration.py``).
+    ``on_progress(stage, fraction)`` (stages ``read``, ``detect``, ``solve``; the fraction of the whole
+    calibration, 0..1) is called per frame, candidate and solve; ``should_cancel()`` is polled as often and,
+    when it returns True, Cancelled is raised (OpenCV's solve itself cannot be interrupted). Raises
     InputError
     for a missing or unreadable source, no board found, a board of another size, fewer than
     :data:`MIN_VIEWS` usable views, or a calibration that fails.
@@ -433,16 +462,18 @@ def calibrate(
         raise InputError(f"refine must be 'xjunction' or 'subpix', got {refine!r}")
     if max_views < MIN_VIEWS:
         raise InputError(f"max_views must be at least {MIN_VIEWS}, got {max_views}")
+    report = _Progress(on_progress, should_cancel)
     if src.is_dir():
-        cands, size, n_read = _candidates_from_images(src, max_candidates)
+        cands, size, n_read = _candidates_from_images(src, max_candidates, report)
     else:
-        cands, size, n_read = _candidates_from_clip(src, max_candidates)
+        cands, size, n_read = _candidates_from_clip(src, max_candidates, report)
     name = src.name
     cols, rows = board
 
     views: list[View] = []
     examined = 0
     for i in _spread_order(len(cands)):
+        report("detect", _READ + _DETECT * examined / len(cands))
         c = cands[i]
         img = c.image()
         corners = detect_board(img, board, refine=refine)
@@ -469,6 +500,7 @@ def calibrate(
         )
     used = select_views(sharp_views, board, size, max_views)
     obj = board_points_mm(board, float(square_mm))
+    report("solve", _READ + _DETECT)
     K, D, res, rms = _calibrate_once(model, obj, used, size)
     errs = _view_rms(res)
     med = float(np.median(errs))
@@ -476,6 +508,7 @@ def calibrate(
     if len(keep) < len(used) and len(keep) >= MIN_VIEWS:
         rejected["outliers"] = len(used) - len(keep)
         used = keep
+        report("solve", _READ + _DETECT + 0.03)
         K, D, res, rms = _calibrate_once(model, obj, used, size)
     # single corners that the detector put on the wrong spot (a few px off at a strongly compressed
     # fisheye edge, measured) are left out one by one: far beyond the corners' own scatter
@@ -484,6 +517,7 @@ def calibrate(
     dropped = sum(int((~m).sum()) for m in masks)
     if dropped and all(m.sum() >= 4 for m in masks):
         rejected["corners"] = dropped
+        report("solve", _READ + _DETECT + 0.06)
         K, D, res, rms = _calibrate_once(model, obj, used, size, masks)
     errs = _view_rms(res)
     camera = _camera_object(model, K, D)
@@ -502,6 +536,7 @@ def calibrate(
                         "flat and the frames sharp")
     if len(used) < 10:
         warnings.append(f"only {len(used)} views used; 15 or more give steadier intrinsics")
+    report("done", 1.0)
     return Calibration(
         camera=camera, model=model, image_size=size, board=board, square_mm=float(square_mm), rms_px=rms,
         views=used, view_rms_px=errs, coverage=cov, corner_coverage=corner_cov, frames_read=n_read,

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import logging
 import tempfile
-import threading
 import time
 from datetime import timedelta
 from functools import lru_cache
@@ -36,7 +35,7 @@ from app.settings import get_settings
 from app.storage import ANNOTATED_VIDEO, LocalStorage, job_key, video_key
 from pipeline.analysis import analyze
 from pipeline.annotate import overlay_from_result, write_annotated
-from pipeline.calibration import Calibration, calibrate
+from pipeline.calibration import calibrate
 from pipeline.errors import Cancelled, InputError
 from pipeline.results import Result, write_result
 from workers.celery_app import ANALYZE_TASK, PURGE_TASK, REQUEUE_TASK, celery_app
@@ -45,7 +44,6 @@ log = logging.getLogger("vbi.worker")
 
 PROGRESS_EVERY_S = 1.0  # at most one progress write a second
 CANCEL_POLL_EVERY_S = 0.5  # at most two cancellation reads a second
-HEARTBEAT_EVERY_S = 10.0  # a calibration's heartbeat (it reports no progress of its own)
 
 
 @lru_cache(maxsize=1)
@@ -168,12 +166,8 @@ def _calibration_job(
     the calibration raises (InputError with the clip's own name in its message, Cancelled)."""
     model = spec.get("model", "pinhole")
     try:
-        cal = _with_heartbeat(
-            job_id,
-            attempt,
-            channel,
-            lambda: calibrate(clip, tuple(spec["board"]), float(spec["square_mm"]), model=model),
-        )
+        cal = calibrate(clip, tuple(spec["board"]), float(spec["square_mm"]), model=model,
+                        on_progress=channel.progress, should_cancel=channel.should_cancel)
     except InputError as err:  # the stored clip is named by its id: say the client's file name
         raise InputError(str(err).replace(str(clip), filename).replace(clip.name, filename)) from None
     report = {k: v for k, v in cal.report().items() if k != "camera"}
@@ -191,43 +185,6 @@ def _calibration_job(
             return "succeeded"
         session.rollback()  # cancelled, requeued or deleted meanwhile: keep nothing
     return "superseded"
-
-
-def _with_heartbeat(job_id: str, attempt: int, channel: _JobChannel, work: Any) -> Calibration:
-    """``work()`` in this thread while a helper thread writes the row's heartbeat (stage ``calibrate``)
-    every :data:`HEARTBEAT_EVERY_S` and watches for a cancel: once one is asked for, it finishes the row
-    ``cancelled`` (the work cannot be interrupted, so it runs on, and its result is dropped: the row is
-    no longer running) and Cancelled is raised here when the work returns. A row that is no longer this
-    worker's (requeued, deleted) is left alone, and Cancelled raised too, as :func:`analyze_job` does."""
-    done = threading.Event()
-    cancelled = threading.Event()
-
-    def watch() -> None:
-        last_beat = 0.0
-        while not done.wait(CANCEL_POLL_EVERY_S):
-            now = time.monotonic()
-            if now - last_beat >= HEARTBEAT_EVERY_S:
-                last_beat = now
-                channel.progress("calibrate", 0.0)
-            if channel.should_cancel():
-                with session_scope(_db()) as session:
-                    found = repo.job_for_worker(session, job_id)
-                    if found is not None and found[0].cancel_requested:
-                        repo.finish(session, job_id, "cancelled", attempt=attempt)
-                cancelled.set()
-                return
-
-    channel.progress("calibrate", 0.0)
-    watcher = threading.Thread(target=watch, name=f"vbi-heartbeat-{job_id}", daemon=True)
-    watcher.start()
-    try:
-        out = work()
-    finally:
-        done.set()
-        watcher.join()
-    if cancelled.is_set():
-        raise Cancelled
-    return out
 
 
 def _annotate(

@@ -32,10 +32,12 @@ export function comparisonView(c) {
         `${mm(p.peak_error_mm)}${p.peak_error_pct === null ? "" : ` (${fmtNum(p.peak_error_pct, 1)} %)`}`,
         fmtNum(p.correlation, 4)]), { "data-testid": "comparison-displacement" }) : null,
     acc.length ? table(["point", "sensor", "band", "ridge: sensor", "ridge: vision", "median |Δ|", "RMS Δ",
-      "acceleration RMSE", "correlation"],
+      "ridges compared", "acceleration RMSE", "correlation"],
     acc.map((p) => [`${p.point} (${p.axis})`, `${p.sensor} [${p.unit}]`,
       `${fmtNum(p.band_hz[0], 2)}–${fmtNum(p.band_hz[1], 2)} Hz`, hz(p.ridge_sensor_median_hz),
       hz(p.ridge_vision_median_hz), hz(p.ridge_median_abs_diff_hz), hz(p.ridge_rms_diff_hz),
+      p.ridge_compared_s === undefined || p.ridge_compared_s === null ? "–"
+        : `${fmtNum(p.ridge_compared_s, 2)} s (${fmtNum(100 * p.ridge_compared_fraction, 0)} %)`,
       p.acc_rmse_m_s2 === null ? "–" : `${fmtNum(p.acc_rmse_m_s2, 4)} m/s²`, fmtNum(p.acc_correlation, 3)]),
     { "data-testid": "comparison-acceleration" }) : null,
     (s.warnings || []).length ? h("ul.warnings", { "data-testid": "comparison-warnings" }, s.warnings.map((w) => h("li", {}, w))) : null,

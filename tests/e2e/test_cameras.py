@@ -4,7 +4,7 @@
 A good clip gives a profile whose lens is the clip's (within 2 %: the pipeline's own tests hold the 0.5 %
 of issue 7 on larger clips); a board size that does not match fails the job with the calibration's message
 (naming the client's file, not the stored one) and stores nothing; a cancel while the calibration runs
-ends the job ``cancelled`` at once, and the calibration's result is dropped when it returns.
+stops it (the calibration polls for it per frame and candidate) and ends the job ``cancelled``.
 """
 
 from __future__ import annotations
@@ -69,7 +69,7 @@ def test_calibration_jobs_on_a_real_worker(stack: h.Stack, board: tuple[Path, di
         assert "no 9×6 checkerboard found" in err["detail"] and err["detail"].startswith("board.mp4:"), err
         assert video["id"] not in err["detail"], err  # the stored clip's name never shows
 
-        # cancelled while it runs: cancelled at once, and the calibration's result dropped when it returns
+        # cancelled while it runs: the calibration stops and the job ends cancelled, nothing stored
         third = _calibrate(c, video["id"], name="never")
         h.poll_job(c, third["id"], lambda j: j["status"] == "running", 60, stack.logs)
         assert c.post(f"/api/v1/jobs/{third['id']}/cancel").status_code == 202

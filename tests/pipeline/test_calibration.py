@@ -13,7 +13,7 @@ from pipeline import synth
 from pipeline.accuracy import displacement_accuracy, overall
 from pipeline.analysis import analyze
 from pipeline.calibration import calibrate, detect_board, parse_board, undistortion_error_px
-from pipeline.errors import InputError
+from pipeline.errors import Cancelled, InputError
 from pipeline.spec import parse_spec
 from pipeline.synth_board import BoardConfig, default_camera, render_board
 from pipeline.video import iter_frames
@@ -44,7 +44,12 @@ def _rel_errors(cam: dict, truth: dict) -> dict[str, float]:
 
 def test_pinhole_lens_recovered(board_clip):
     d, truth = board_clip("pinhole")
-    cal = calibrate(d / "clip.mp4", BOARD, SQUARE_MM)
+    progress: list[tuple[str, float]] = []
+    cal = calibrate(d / "clip.mp4", BOARD, SQUARE_MM, on_progress=lambda st, f: progress.append((st, f)))
+    stages = [st for st, _ in progress]
+    assert stages[0] == "read" and stages[-1] == "done" and {"detect", "solve"} <= set(stages)
+    fractions = [f for _, f in progress]
+    assert fractions == sorted(fractions) and fractions[-1] == 1.0
     errs = _rel_errors(cal.camera, truth)
     assert max(errs.values()) <= 0.005, errs
     e = undistortion_error_px(cal.camera, truth, cal.image_size)
@@ -86,6 +91,18 @@ def test_image_folder(board_clip, tmp_path):
     cal = calibrate(tmp_path, BOARD, SQUARE_MM)
     assert cal.views[0].name.startswith("img_") and cal.views[0].t_s is None
     assert max(_rel_errors(cal.camera, truth).values()) <= 0.005
+
+
+def test_cancel(board_clip):
+    d, _ = board_clip("pinhole")
+    polls = []
+
+    def should_cancel() -> bool:
+        polls.append(1)
+        return len(polls) > 20
+
+    with pytest.raises(Cancelled, match="calibration cancelled while it was at read"):
+        calibrate(d / "clip.mp4", BOARD, SQUARE_MM, should_cancel=should_cancel)
 
 
 def test_too_few_views(board_clip, tmp_path):
