@@ -21,10 +21,11 @@ from __future__ import annotations
 import csv
 import math
 import re
+from array import array
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 
@@ -93,40 +94,95 @@ def unit_kind(unit: str, where: str) -> tuple[Kind, float]:
     return UNITS[key]
 
 
-def _read_rows(p: Path) -> tuple[list[str], list[list[str]]]:
+def _open(p: Path):
     try:
-        with p.open(newline="", encoding="utf-8-sig") as fh:
-            rows = list(csv.reader(fh))
+        return p.open(newline="", encoding="utf-8-sig")
     except FileNotFoundError:
         raise InputError(f"{p.name}: no such file") from None
     except IsADirectoryError:
         raise InputError(f"{p.name}: is a folder, not a CSV file") from None
-    except (UnicodeDecodeError, csv.Error) as err:
-        raise InputError(f"{p.name}: not a readable CSV text file ({err})") from None
     except OSError as err:
         raise InputError(f"{p.name}: cannot read it ({err.strerror})") from None
-    if not rows or not any(c.strip() for c in rows[0]):
+
+
+def _unreadable(p: Path, err: Exception) -> InputError:
+    if isinstance(err, UnicodeDecodeError | csv.Error):
+        return InputError(f"{p.name}: not a readable CSV text file ({err})")
+    return InputError(f"{p.name}: cannot read it ({getattr(err, 'strerror', None) or err})")
+
+
+def _read_header(p: Path) -> list[str]:
+    """The header row's cells, stripped."""
+    fh = _open(p)
+    try:
+        with fh:
+            first = next(csv.reader(fh), None)
+    except (UnicodeDecodeError, csv.Error, OSError) as err:
+        raise _unreadable(p, err) from None
+    if not first or not any(c.strip() for c in first):
         raise InputError(f"{p.name}: empty file (expected a header row of column names)")
-    return [c.strip() for c in rows[0]], rows[1:]
+    return [c.strip() for c in first]
 
 
-def _column(p: Path, rows: list[list[str]], j: int, header: str, allow_empty: bool) -> np.ndarray:
-    out = np.empty(len(rows), np.float64)
-    for i, row in enumerate(rows):
-        cell = row[j].strip() if j < len(row) else ""
-        if cell == "":
-            if not allow_empty:
-                raise InputError(f"{p.name}: line {i + 2}, column {header!r}: an empty cell")
-            out[i] = np.nan
-            continue
-        try:
-            v = float(cell)
-        except ValueError:
-            raise InputError(f"{p.name}: line {i + 2}, column {header!r}: {cell!r} is not a number") from None
-        if not math.isfinite(v):
-            raise InputError(f"{p.name}: line {i + 2}, column {header!r}: non-finite value {cell!r}")
-        out[i] = v
-    return out
+def _read_columns(
+    p: Path, header: list[str], wanted: Mapping[int, bool]
+) -> dict[int, np.ndarray]:
+    """The columns ``wanted`` (index → whether an empty cell is allowed, read as NaN) as float64 arrays, one
+    value per sample row (rows whose cells are all blank are skipped).
+
+    The common case (every cell a finite number) is parsed by ``np.loadtxt``'s C reader, whose memory is
+    the output's; anything else (empty cells, a bad cell, ragged rows) is read again row by row with the
+    csv module into typed buffers (8 bytes a value, never a list of rows), which also names the first bad
+    cell's line and column."""
+    cols = sorted(wanted)
+    fh = _open(p)
+    try:
+        with fh:
+            next(csv.reader(fh))
+            data = np.loadtxt(fh, delimiter=",", usecols=cols, dtype=np.float64, ndmin=2, quotechar='"',
+                              comments=None)
+        if np.isfinite(data).all() and data.shape[1] == len(cols):
+            return {j: data[:, k] for k, j in enumerate(cols)}
+    except (ValueError, IndexError):
+        pass  # empty or bad cells, ragged rows: the careful reader below
+    except (UnicodeDecodeError, csv.Error, OSError) as err:
+        raise _unreadable(p, err) from None
+    return _read_columns_by_row(p, header, wanted)
+
+
+def _where(p: Path, reader: Any, header: list[str], j: int) -> str:
+    return f"{p.name}: line {reader.line_num}, column {header[j]!r}"
+
+
+def _read_columns_by_row(p: Path, header: list[str], wanted: Mapping[int, bool]) -> dict[int, np.ndarray]:
+    bufs = {j: array("d") for j in wanted}
+    nan = math.nan
+    fh = _open(p)
+    try:
+        with fh:
+            reader = csv.reader(fh)
+            next(reader)
+            for row in reader:
+                if not any(c.strip() for c in row):
+                    continue
+                for j, allow_empty in wanted.items():
+                    cell = row[j].strip() if j < len(row) else ""
+                    if cell == "":
+                        if not allow_empty:
+                            raise InputError(f"{_where(p, reader, header, j)}: an empty cell")
+                        bufs[j].append(nan)
+                        continue
+                    try:
+                        v = float(cell)
+                    except ValueError:
+                        msg = f"{_where(p, reader, header, j)}: {cell!r} is not a number"
+                        raise InputError(msg) from None
+                    if not math.isfinite(v):
+                        raise InputError(f"{_where(p, reader, header, j)}: non-finite value {cell!r}")
+                    bufs[j].append(v)
+    except (UnicodeDecodeError, csv.Error, OSError) as err:
+        raise _unreadable(p, err) from None
+    return {j: np.frombuffer(b, np.float64) if len(b) else np.empty(0) for j, b in bufs.items()}
 
 
 def load_sensors(
@@ -152,12 +208,9 @@ def load_sensors(
         raise InputError("give a time column or a sample rate, not both")
     if fs_hz is not None and not (math.isfinite(fs_hz) and fs_hz > 0):
         raise InputError(f"sample rate must be a positive number of Hz, got {fs_hz}")
-    header, rows = _read_rows(p)
+    header = _read_header(p)
     parsed = [split_header(h) for h in header]
     names = [n for n, _ in parsed]
-    rows = [r for r in rows if any(c.strip() for c in r)]  # blank lines
-    if len(rows) < 8:
-        raise InputError(f"{p.name}: only {len(rows)} rows of samples, need at least 8")
 
     def index(name: str, what: str) -> int:
         if name in names:
@@ -181,33 +234,45 @@ def load_sensors(
                 f"{p.name}: no time column (none is named {', '.join(TIME_NAMES)} or has a unit [s]/[ms]); "
                 "name one or give the sample rate"
             )
+    t_unit = "s"
     if t_idx is not None:
         t_unit = parsed[t_idx][1] or "s"
         if t_unit not in TIME_UNITS:
             raise InputError(
                 f"{p.name}: time column {header[t_idx]!r}: unknown time unit {t_unit!r} (s, ms, us)"
             )
-        t = _column(p, rows, t_idx, header[t_idx], allow_empty=False) * TIME_UNITS[t_unit]
+    sensor_idx: dict[str, int] = {}
+    for name in columns:
+        j = index(name, "sensor column")
+        if j == t_idx:
+            raise InputError(f"{p.name}: {name!r} is the time column, not a sensor")
+        sensor_idx[name] = j
+    wanted = {j: True for j in sensor_idx.values()}
+    if t_idx is not None:
+        wanted[t_idx] = False
+    read = _read_columns(p, header, wanted)
+    n_rows = len(next(iter(read.values())))
+    if n_rows < 8:
+        raise InputError(f"{p.name}: only {n_rows} rows of samples, need at least 8")
+    if t_idx is not None:
+        t = read[t_idx] * TIME_UNITS[t_unit]
         dt = np.diff(t)
         if np.any(dt <= 0):
             i = int(np.flatnonzero(dt <= 0)[0])
             raise InputError(
-                f"{p.name}: time column {header[t_idx]!r} is not strictly increasing at line {i + 3} "
+                f"{p.name}: time column {header[t_idx]!r} is not strictly increasing at sample {i + 2} "
                 f"({t[i + 1]:g} s after {t[i]:g} s)"
             )
         fs = float(1.0 / np.median(dt))
     else:
         assert fs_hz is not None
-        t = np.arange(len(rows)) / float(fs_hz)
+        t = np.arange(n_rows) / float(fs_hz)
         fs = float(fs_hz)
 
     values: dict[str, np.ndarray] = {}
     out_units: dict[str, str] = {}
     out_kinds: dict[str, Kind] = {}
-    for name in columns:
-        j = index(name, "sensor column")
-        if j == t_idx:
-            raise InputError(f"{p.name}: {name!r} is the time column, not a sensor")
+    for name, j in sensor_idx.items():
         key = names[j]
         unit = units.get(key, units.get(name, parsed[j][1]))
         kind = kinds.get(key, kinds.get(name))
@@ -221,7 +286,7 @@ def load_sensors(
             raise InputError(f"{p.name}: column {header[j]!r} is in {unit}, a unit of {u_kind}, but its "
                              "kind is "
                              f"{kind}")
-        col = _column(p, rows, j, header[j], allow_empty=True)
+        col = read[j]
         if not np.isfinite(col).any():
             raise InputError(f"{p.name}: column {header[j]!r} has no samples")
         values[key] = col * factor
