@@ -25,6 +25,7 @@ import re
 import sqlite3
 import threading
 from collections import OrderedDict
+from pathlib import Path
 from typing import Any
 
 from sqlalchemy import Engine
@@ -72,8 +73,8 @@ class SqliteRevisions:
         path = engine.url.database
         if not path or path == ":memory:":
             raise ValueError("a file-backed SQLite database is needed")
-        self._conn = sqlite3.connect(f"file:{path}?mode=ro", uri=True, isolation_level=None,
-                                     check_same_thread=False)
+        uri = Path(path).resolve().as_uri() + "?mode=ro"  # percent-encoded: any character in the path
+        self._conn = sqlite3.connect(uri, uri=True, isolation_level=None, check_same_thread=False)
         self._conn.execute("PRAGMA query_only = 1")
 
     def revision(self, org_id: str, job_id: str) -> int | None:

@@ -1497,3 +1497,29 @@ def test_no_route_serves_an_unredacted_frame(make_api: Callable[..., Api], bus_c
         again = api.client.get(f"/api/v1/videos/{video['id']}/frames/{k}.jpg", headers=t.auth)
         assert again.content == r.content  # the cached copy is the redacted one
     assert not [p for p in api.stored_files() if "previews" in p and not p.endswith(".jpg")]
+
+
+def test_revision_reader_follows_commits_in_an_odd_path(tmp_path: Path) -> None:
+    """The fast path's read-only connection opens a database whose path needs percent-encoding, sees each
+    commit at the next read, and is refused for an in-memory database (the layer then reads the row)."""
+    from sqlalchemy import text
+
+    from app.db import make_engine
+    from app.polling import SqliteRevisions
+
+    db_file = tmp_path / "a dir #1?x" / "vbi.db"
+    engine = make_engine(f"sqlite:///{db_file}")
+    with engine.begin() as conn:
+        conn.execute(text("CREATE TABLE jobs (id TEXT, org_id TEXT, revision INTEGER)"))
+        conn.execute(text("INSERT INTO jobs VALUES ('j', 'o', 1)"))
+    reader = SqliteRevisions(engine)
+    try:
+        assert reader.revision("o", "j") == 1 and reader.revision("other", "j") is None
+        with engine.begin() as conn:
+            conn.execute(text("UPDATE jobs SET revision = 2"))
+        assert reader.revision("o", "j") == 2
+    finally:
+        reader.close()
+        engine.dispose()
+    with pytest.raises(ValueError, match="file-backed"):
+        SqliteRevisions(make_engine("sqlite://"))
