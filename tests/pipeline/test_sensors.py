@@ -48,18 +48,15 @@ def test_bad_cells_are_named(tmp_path):
     _write(bad, "t,LVDT1[mm]", rows)
     with pytest.raises(InputError, match=r"bad.csv: line 10, column 'LVDT1\[mm\]': 'n/a' is not a number"):
         load_sensors(bad, ["LVDT1"])
-    rows[8] = "0.07,inf"
-    _write(bad, "t,LVDT1[mm]", rows)
-    with pytest.raises(InputError, match=r"line 10, column 'LVDT1\[mm\]': non-finite value 'inf'"):
-        load_sensors(bad, ["LVDT1"])
-    rows[8] = ",7"
-    _write(bad, "t,LVDT1[mm]", rows)
-    with pytest.raises(InputError, match=r"line 10, column 't': an empty cell"):
-        load_sensors(bad, ["LVDT1"])
-    rows[8] = "0.05,7"
-    _write(bad, "t,LVDT1[mm]", rows)
-    with pytest.raises(InputError, match=r"time column 't' is not strictly increasing at sample 8 "):
-        load_sensors(bad, ["LVDT1"])
+    for cell, message in [
+        ("0.07,inf", r"line 10, column 'LVDT1\[mm\]': non-finite value 'inf'"),
+        (",7", r"line 10, column 't': an empty cell"),
+        ("0.05,7", r"time column 't' is not strictly increasing at sample 8 "),
+    ]:
+        rows[8] = cell
+        _write(bad, "t,LVDT1[mm]", rows)
+        with pytest.raises(InputError, match=message):
+            load_sensors(bad, ["LVDT1"])
 
 
 def test_a_large_record_is_read_without_holding_its_rows(tmp_path):
