@@ -65,6 +65,9 @@ class Settings(BaseSettings):
     privacy_every_s: float = Field(
         0.2, gt=0, description="Video time between two people/face detections in the annotated MP4, s."
     )
+    progress_every_s: float = Field(
+        1.0, gt=0, le=60, description="Least time between two progress writes of a running job, s."
+    )
     auth_cache_s: float = Field(
         5.0, ge=0, description="Seconds an API process remembers a key that authenticated (0: off)."
     )

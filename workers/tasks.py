@@ -42,7 +42,6 @@ from workers.celery_app import ANALYZE_TASK, PURGE_TASK, REQUEUE_TASK, celery_ap
 
 log = logging.getLogger("vbi.worker")
 
-PROGRESS_EVERY_S = 1.0  # at most one progress write a second
 CANCEL_POLL_EVERY_S = 0.5  # at most two cancellation reads a second
 
 
@@ -57,16 +56,18 @@ def _problem(type_: str, title: str, detail: str, status: int) -> dict[str, Any]
 
 
 class _JobChannel:
-    """Progress to the row and cancellation from it, each at most once a second."""
+    """Progress to the row (at most every ``VBI_PROGRESS_EVERY_S``, default 1 s) and cancellation from it
+    (at most twice a second)."""
 
     def __init__(self, job_id: str, attempt: int):
         self.job_id, self.attempt = job_id, attempt
+        self.every_s = get_settings().progress_every_s
         self._last_write = self._last_poll = 0.0
         self._lost = False
 
     def progress(self, stage: str, fraction: float) -> None:
         now = time.monotonic()
-        if now - self._last_write < PROGRESS_EVERY_S and fraction < 1.0:
+        if now - self._last_write < self.every_s and fraction < 1.0:
             return
         self._last_write = now
         with session_scope(_db()) as session:

@@ -48,7 +48,9 @@ def _kill_worker(stack: h.Stack, worker: h.Proc) -> None:
 
 def test_worker_killed_mid_job_is_rerun_once(stack: h.Stack, big_clip: Path, cli_result) -> None:
     cli_dir = cli_result(big_clip)
-    _, w1 = _start(stack)
+    # progress written every 0.1 s, so the test sees the job early in its ~1–3 s of tracking (once a second,
+    # the second write could already be at 98 %: the kill then came after the last frame)
+    _, w1 = _start(stack, VBI_PROGRESS_EVERY_S=0.1)
     assert w1 is not None
     with stack.client() as c:
         video = h.upload_raw(c, big_clip / "clip.mp4")
