@@ -128,6 +128,7 @@ class PollingFastPath:
         self._revisions_failed = False
         self._revisions_lock = threading.Lock()
         self._auth_in_flight: dict[str, asyncio.Future[Caller | None]] = {}
+        """Key digest → its look-up in progress."""
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] == "http" and scope["method"] == "GET" and not scope.get("query_string"):
@@ -137,29 +138,30 @@ class PollingFastPath:
         await self.app(scope, receive, send)
 
     async def _caller(self, token: str) -> Caller | None:
-        """The key's caller: remembered, else looked up once for all concurrent requests of the key."""
+        """The key's caller: remembered, else looked up once for all concurrent requests of the key (the
+        look-up is a task of its own, so a request that goes away does not take it from the others)."""
         cache: AuthCache = self.state.auth_cache
         digest = keys.hash_api_key(token)
         caller = cache.get(digest)
         if caller is not None or cache.ttl_s <= 0:
             return caller
-        pending = self._auth_in_flight.get(digest)
-        if pending is not None:
-            return await asyncio.shield(pending)
-        fut: asyncio.Future[Caller | None] = asyncio.get_running_loop().create_future()
-        self._auth_in_flight[digest] = fut
-        try:
-            caller = await run_in_threadpool(caller_of_key, self.state.sessionmaker, token)
-            if caller is not None:
-                cache.put(digest, caller)
-            fut.set_result(caller)
-        except BaseException as err:
-            fut.set_exception(err)
-            fut.exception()  # retrieved: the waiters fall through to the route, which reports it
-            raise
-        finally:
-            del self._auth_in_flight[digest]
+        task = self._auth_in_flight.get(digest)
+        if task is None:
+            task = asyncio.ensure_future(self._look_up(digest, token))
+            self._auth_in_flight[digest] = task
+            task.add_done_callback(lambda t, d=digest: self._look_up_done(d, t))
+        return await asyncio.shield(task)
+
+    async def _look_up(self, digest: str, token: str) -> Caller | None:
+        caller = await run_in_threadpool(caller_of_key, self.state.sessionmaker, token)
+        if caller is not None:
+            self.state.auth_cache.put(digest, caller)
         return caller
+
+    def _look_up_done(self, digest: str, task: asyncio.Future[Caller | None]) -> None:
+        self._auth_in_flight.pop(digest, None)
+        if not task.cancelled():
+            task.exception()  # retrieved here: every waiter falls through to the route, which reports it
 
     def _sqlite_revisions(self) -> SqliteRevisions | None:
         """This process's revision reader; None where it cannot be opened (an in-memory database)."""

@@ -1207,6 +1207,17 @@ def test_polling_fast_path_is_never_stale_and_looks_a_key_up_once(api: Api, clip
     finally:
         event.remove(api.app.state.engine, "before_cursor_execute", count)
     calls = lookups
+
+    async def leader_goes_away() -> Any:  # the request that started the look-up is cancelled
+        api.app.state.auth_cache.clear()
+        first = asyncio.ensure_future(layer._caller(t.key))
+        await asyncio.sleep(0)
+        second = asyncio.ensure_future(layer._caller(t.key))
+        await asyncio.sleep(0)
+        first.cancel()
+        return await second
+
+    assert asyncio.run(leader_goes_away()).id == t.org_id
     assert len(calls) == 1, len(calls)
 
 
