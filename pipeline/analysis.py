@@ -10,7 +10,6 @@ chosen point's displacement then goes through :func:`time_frequency` (``spectrog
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -18,15 +17,12 @@ import numpy as np
 
 from . import egomotion, tfa, vbi_model, vehicle
 from .camera import Camera, undistort_or_identity
-from .errors import Cancelled, InputError, SpecError, VideoError
+from .errors import CancelFn, Cancelled, InputError, ProgressFn, SpecError, VideoError
 from .results import Displacement, PointTrack, Result, Spectrogram
 from .spec import Spec, check_against_video, parse_spec
 from .tracking import TrackingParams, make_tracker
 from .vehicle import VehiclePass
 from .video import iter_frames, probe
-
-ProgressFn = Callable[[str, float], None]
-CancelFn = Callable[[], bool]
 
 _CANCEL_EVERY = 10  # frames between two should_cancel() calls
 _PROGRESS_STEP = 0.01  # on_progress is called when the fraction advanced by this much

@@ -35,7 +35,6 @@ import json
 import math
 import os
 import re
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -45,7 +44,7 @@ import numpy as np
 from pydantic import TypeAdapter, ValidationError
 
 from .board_corners import refine_board_corners
-from .errors import Cancelled, InputError
+from .errors import CancelFn, Cancelled, InputError, ProgressFn
 from .spec import Camera as CameraSpec
 
 MIN_VIEWS = 5
@@ -68,8 +67,6 @@ _CAMERA = TypeAdapter(CameraSpec)
 _READ, _DETECT = 0.45, 0.45
 """Shares of the progress fraction: reading the candidates, detecting the board (the solve: the rest)."""
 
-ProgressFn = Callable[[str, float], None]
-CancelFn = Callable[[], bool]
 
 
 class _Progress:

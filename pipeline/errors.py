@@ -7,6 +7,8 @@ into exit status 2 without a traceback. Anything else is a bug or an environment
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 
 class VbiError(Exception):
     """Base class of every error the pipeline raises on purpose."""
@@ -34,3 +36,9 @@ class VideoError(InputError):
 
 class Cancelled(VbiError):
     """The caller asked the running analysis to stop (``should_cancel`` returned True)."""
+
+
+ProgressFn = Callable[[str, float], None]
+"""``on_progress(stage, fraction 0..1)`` of a long piece of work (an analysis, a calibration)."""
+CancelFn = Callable[[], bool]
+"""``should_cancel()``: polled by a long piece of work, which raises :class:`Cancelled` when it is True."""
